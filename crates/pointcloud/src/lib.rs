@@ -6,3 +6,12 @@ pub mod cloud;
 pub mod ply;
 
 pub use cloud::{Encoding, PointCloud, UnitSphere};
+pub mod fps;
+pub mod mesh;
+pub mod metrics;
+pub mod neighbours;
+pub mod noise;
+pub mod sampling;
+
+pub use mesh::TriangleMesh;
+pub use neighbours::KdIndex;
