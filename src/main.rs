@@ -1,1 +1,48 @@
-fn main() {}
+//! `hybridpf`: the point-cloud denoising service and its command-line tools.
+
+mod commands;
+mod files;
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(
+    name = "hybridpf",
+    version,
+    about = "Point-cloud denoising with the HybridPF network"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Filter a PLY file: decode → patch → infer → stitch → encode.
+    Filter(commands::filter::FilterArgs),
+    /// Chamfer distance (and P2M with --mesh) of a filtered cloud, ×10⁴.
+    Eval(commands::eval::EvalArgs),
+    /// Sample a point cloud from a mesh surface (OFF, PLY or OBJ).
+    Sample(commands::sample::SampleArgs),
+    /// Add synthetic noise to a cloud (σ = level × bounding-sphere radius).
+    Noise(commands::noise::NoiseArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Filter(args) => commands::filter::run(args),
+        Command::Eval(args) => commands::eval::run(args),
+        Command::Sample(args) => commands::sample::run(args),
+        Command::Noise(args) => commands::noise::run(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

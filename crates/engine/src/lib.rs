@@ -1,1 +1,8 @@
+//! The protocol-free engine: patching a cloud, running patches through a
+//! denoiser, stitching the results back. Knows neither files nor sockets.
 
+pub mod patching;
+pub mod pipeline;
+
+pub use patching::{PatchConfig, PatchPlan};
+pub use pipeline::{DenoiseError, Identity, PatchDenoiser, filter_positions};

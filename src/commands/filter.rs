@@ -1,0 +1,146 @@
+use std::io::IsTerminal;
+use std::path::PathBuf;
+
+use clap::{Args, ValueEnum};
+use hybridpf_engine::{Identity, PatchConfig, filter_positions};
+use hybridpf_pointcloud::Encoding;
+use hybridpf_pointcloud::ply::ReadLimits;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::files::{CliError, read_cloud, write_cloud};
+
+#[derive(Args)]
+pub struct FilterArgs {
+    /// Input PLY file.
+    pub input: PathBuf,
+    /// Output PLY file (same encoding, properties and order as the input unless --format is given).
+    pub output: PathBuf,
+    /// Step size α of x ← x + α·s(x), or `auto` to pick it from the estimated noise level.
+    #[arg(long, env = "HYBRIDPF_ALPHA", default_value = "auto")]
+    pub alpha: Alpha,
+    /// Denoising steps per patch; 0 sends every point through patching and stitching unchanged.
+    #[arg(long, env = "HYBRIDPF_ITERATIONS", default_value_t = 4)]
+    pub iterations: usize,
+    /// Model record to use instead of the embedded default.
+    #[arg(long, env = "HYBRIDPF_MODEL")]
+    pub model: Option<PathBuf>,
+    /// Compute backend.
+    #[arg(long, env = "HYBRIDPF_BACKEND", value_enum, default_value_t = Backend::Cpu)]
+    pub backend: Backend,
+    /// Points per patch.
+    #[arg(long, env = "HYBRIDPF_PATCH_SIZE", default_value_t = 1000)]
+    pub patch_size: usize,
+    /// Average number of patches covering each point.
+    #[arg(long, env = "HYBRIDPF_COVERAGE", default_value_t = 6.0)]
+    pub coverage: f64,
+    /// Patches per network batch.
+    #[arg(long, env = "HYBRIDPF_BATCH", default_value_t = 16)]
+    pub batch: usize,
+    /// Output encoding; defaults to the input's.
+    #[arg(long, env = "HYBRIDPF_FORMAT", value_enum)]
+    pub format: Option<Format>,
+    /// Largest accepted input, in points.
+    #[arg(long, env = "HYBRIDPF_MAX_POINTS", default_value_t = 20_000_000)]
+    pub max_points: usize,
+    /// Largest accepted input file, in bytes.
+    #[arg(long, env = "HYBRIDPF_MAX_BYTES", default_value_t = 4 << 30)]
+    pub max_bytes: usize,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub enum Alpha {
+    Auto,
+    // Read by the network path, which arrives with the model.
+    #[allow(dead_code)]
+    Fixed(f64),
+}
+
+impl std::str::FromStr for Alpha {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "auto" {
+            return Ok(Alpha::Auto);
+        }
+        match s.parse::<f64>() {
+            Ok(a) if a.is_finite() && a > 0.0 => Ok(Alpha::Fixed(a)),
+            _ => Err(format!("'{s}' is neither 'auto' nor a positive number")),
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum Backend {
+    Cpu,
+    Wgpu,
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum Format {
+    Ascii,
+    BinaryLittleEndian,
+    BinaryBigEndian,
+}
+
+impl From<Format> for Encoding {
+    fn from(f: Format) -> Self {
+        match f {
+            Format::Ascii => Encoding::Ascii,
+            Format::BinaryLittleEndian => Encoding::BinaryLittleEndian,
+            Format::BinaryBigEndian => Encoding::BinaryBigEndian,
+        }
+    }
+}
+
+pub fn run(args: FilterArgs) -> Result<(), CliError> {
+    if args.patch_size == 0 || !(args.coverage.is_finite() && args.coverage > 0.0) {
+        return Err(CliError::Usage(
+            "--patch-size and --coverage must be positive".into(),
+        ));
+    }
+    if args.iterations > 0 {
+        // The network arrives with the model issue; until then only the
+        // zero-step pipeline (patching and stitching) is available, and saying
+        // so beats silently returning the input.
+        let _ = (args.alpha, args.model.as_ref(), args.backend);
+        return Err(CliError::Usage(
+            "this build has no denoising network yet; run with --iterations 0 to pass the cloud through patching and stitching".into(),
+        ));
+    }
+    let limits = ReadLimits {
+        max_bytes: args.max_bytes,
+        max_points: args.max_points,
+        ..ReadLimits::default()
+    };
+    let mut cloud = read_cloud(&args.input, &limits)?;
+    let config = PatchConfig {
+        patch_size: args.patch_size,
+        coverage: args.coverage,
+    };
+
+    let bar = if std::io::stderr().is_terminal() {
+        ProgressBar::new(0)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template("{spinner} {msg} [{bar:30}] {pos}/{len} patches, ETA {eta}")
+            .expect("static template")
+            .progress_chars("=> "),
+    );
+    bar.set_message(format!("{} points", cloud.len()));
+    let filtered = filter_positions(
+        &cloud.positions,
+        &config,
+        &mut Identity,
+        args.batch,
+        &mut |done, total| {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        },
+    )
+    .map_err(|e| CliError::Pipeline(e.to_string()))?;
+    bar.finish_and_clear();
+    cloud.positions = filtered;
+    write_cloud(&args.output, &cloud, args.format.map(Encoding::from))
+}

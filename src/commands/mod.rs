@@ -1,0 +1,4 @@
+pub mod eval;
+pub mod filter;
+pub mod noise;
+pub mod sample;
