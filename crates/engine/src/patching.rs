@@ -71,7 +71,7 @@ impl PatchPlan {
         let sphere = UnitSphere::of(points).expect("non-empty");
         let count = ((config.coverage * n as f64 / k as f64).floor() as usize).clamp(1, n);
         let index = KdIndex::new(points);
-        let seeds = farthest_point_sampling(points, count, 0, &index);
+        let seeds = farthest_point_sampling(points, count, 0);
         let mut patches: Vec<Patch> = seeds
             .par_iter()
             .map(|&s| knn_patch(points, &index, s as u32, k))
@@ -272,6 +272,17 @@ mod tests {
             }
             assert_eq!(plan.owner(i).patch as usize, best.1);
         }
+    }
+
+    #[test]
+    fn a_million_points_are_all_covered_and_stitched_in_order() {
+        let pts = cloud(1_000_000, 6);
+        let plan = PatchPlan::new(&pts, &PatchConfig::default());
+        assert!(plan.patches.len() >= 6000);
+        let inputs: Vec<_> = (0..plan.patches.len())
+            .map(|p| plan.patch_input(&pts, p))
+            .collect();
+        assert_eq!(plan.stitch(&pts, &inputs, &inputs), pts);
     }
 
     #[test]

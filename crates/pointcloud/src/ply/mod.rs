@@ -6,6 +6,8 @@
 //! row-of-maps model, which allocates a map per vertex and trusts header counts.
 
 pub mod error;
+#[doc(hidden)]
+pub mod fuzzing;
 mod read;
 pub mod types;
 mod write;
