@@ -1,8 +1,10 @@
 //! The protocol-free engine: patching a cloud, running patches through a
 //! denoiser, stitching the results back. Knows neither files nor sockets.
 
+pub mod executor;
 pub mod patching;
 pub mod pipeline;
 
+pub use executor::{BackendKind, ModelDenoiser};
 pub use patching::{PatchConfig, PatchPlan};
 pub use pipeline::{DenoiseError, Identity, PatchDenoiser, filter_positions};

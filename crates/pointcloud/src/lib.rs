@@ -11,6 +11,7 @@ pub mod mesh;
 pub mod metrics;
 pub mod neighbours;
 pub mod noise;
+pub mod noise_level;
 pub mod sampling;
 
 pub use mesh::TriangleMesh;

@@ -1,0 +1,162 @@
+//! Architecture configs and presets. A config is saved beside every record,
+//! so the trainer and the server always build the same network.
+
+use burn::prelude::*;
+
+/// What the ShortModule's decoder D_S is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShortDecoder {
+    /// Dynamic EdgeConv layers whose kNN graph is rebuilt in feature space, then a linear head (HybridPF).
+    EdgeConv,
+    /// The StraightPCF fully connected decoder instead (the paper's "HybridPFv1" ablation).
+    FullyConnected,
+}
+
+#[derive(Config, Debug, PartialEq)]
+pub struct HybridPfConfig {
+    /// Preset name this config came from (`paper`, `lite`, `fast`, or `custom`).
+    pub preset: String,
+    /// Neighbours per point in every kNN graph.
+    #[config(default = 32)]
+    pub k: usize,
+    /// E_L widths: conv1, conv2, conv3 (conv3 takes conv1 ‖ conv2).
+    pub long_widths: [usize; 3],
+    /// D_L hidden widths (FC, BatchNorm, ReLU, dropout), then → 3.
+    #[config(default = "[256, 64]")]
+    pub long_decoder_hidden: [usize; 2],
+    /// E_S widths, same topology as E_L.
+    pub short_widths: [usize; 3],
+    /// D_S kind.
+    #[config(default = "ShortDecoder::EdgeConv")]
+    pub short_decoder: ShortDecoder,
+    /// D_S widths: two dynamic EdgeConv layers (or the FC hidden widths for `FullyConnected`).
+    pub short_decoder_widths: [usize; 2],
+    /// Feed E_L's final features into E_S (false: the "BaselineScore" ablation, E_S sees xyz only).
+    #[config(default = true)]
+    pub long_conditioning: bool,
+    /// Dropout after the ReLUs of the fully connected decoders (training only).
+    #[config(default = 0.1)]
+    pub dropout: f64,
+}
+
+impl HybridPfConfig {
+    /// The spec's table P: 481,606 parameters with D_L, 398,531 at inference.
+    pub fn paper() -> Self {
+        Self::new("paper".into(), [32, 64, 256], [32, 64, 256], [64, 64])
+    }
+
+    /// The published LongModule (so the StraightPCF weights warm-start it) with
+    /// a ShortModule of half the width: about half the paper's serving cost.
+    pub fn lite() -> Self {
+        Self::new("lite".into(), [32, 64, 256], [16, 32, 128], [32, 32])
+    }
+
+    /// Everything at half width and k = 16: the cheapest preset for CPU serving.
+    pub fn fast() -> Self {
+        let mut c = Self::new("fast".into(), [16, 32, 128], [16, 32, 128], [32, 32]).with_k(16);
+        c.long_decoder_hidden = [128, 32];
+        c
+    }
+
+    /// A preset by name.
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "lite" => Some(Self::lite()),
+            "fast" => Some(Self::fast()),
+            _ => None,
+        }
+    }
+
+    pub const PRESETS: [&'static str; 3] = ["paper", "lite", "fast"];
+
+    /// The HybridPFv1 ablation of this config.
+    pub fn v1(mut self) -> Self {
+        self.short_decoder = ShortDecoder::FullyConnected;
+        self.short_decoder_widths = self.long_decoder_hidden;
+        self
+    }
+
+    /// The BaselineScore ablation of this config.
+    pub fn baseline_score(mut self) -> Self {
+        self.long_conditioning = false;
+        self
+    }
+
+    /// Trainable parameters (BatchNorm γ and β counted, running statistics
+    /// not), with and without D_L, from the layer table alone.
+    pub fn parameter_counts(&self) -> ParameterCounts {
+        fn edge_conv(c_in: usize, c_out: usize) -> usize {
+            // Edge MLP (2·c_in → c_out → c_out) and the self branch (c_in → c_out).
+            3 * c_in * c_out + c_out * c_out + 3 * c_out
+        }
+        fn encoder(c_in: usize, w: [usize; 3]) -> usize {
+            edge_conv(c_in, w[0]) + edge_conv(w[0], w[1]) + edge_conv(w[0] + w[1], w[2])
+        }
+        fn fc_decoder(c_in: usize, h: [usize; 2]) -> usize {
+            (c_in * h[0] + h[0]) + 2 * h[0] + (h[0] * h[1] + h[1]) + 2 * h[1] + (h[1] * 3 + 3)
+        }
+        let long_encoder = encoder(3, self.long_widths);
+        let long_decoder = fc_decoder(self.long_widths[2], self.long_decoder_hidden);
+        let short_in = 3 + if self.long_conditioning {
+            self.long_widths[2]
+        } else {
+            0
+        };
+        let short_encoder = encoder(short_in, self.short_widths);
+        let [d1, d2] = self.short_decoder_widths;
+        let short_decoder = match self.short_decoder {
+            ShortDecoder::EdgeConv => {
+                edge_conv(self.short_widths[2], d1) + edge_conv(d1, d2) + (d2 * 3 + 3)
+            }
+            ShortDecoder::FullyConnected => {
+                fc_decoder(self.short_widths[2], self.short_decoder_widths)
+            }
+        };
+        let inference = long_encoder + short_encoder + short_decoder;
+        ParameterCounts {
+            total: inference + long_decoder,
+            inference,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct ParameterCounts {
+    /// Everything trained, D_L included.
+    pub total: usize,
+    /// What inference runs (no D_L).
+    pub inference: usize,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_preset_matches_the_spec_table() {
+        let c = HybridPfConfig::paper().parameter_counts();
+        assert_eq!(
+            c,
+            ParameterCounts {
+                total: 481_606,
+                inference: 398_531
+            }
+        );
+        assert_eq!(
+            HybridPfConfig::paper().v1().parameter_counts().total,
+            494_470
+        );
+    }
+
+    #[test]
+    fn configs_round_trip_through_json() {
+        for name in HybridPfConfig::PRESETS {
+            let c = HybridPfConfig::preset(name).unwrap().v1().baseline_score();
+            let json = serde_json::to_string(&c).unwrap();
+            let back: HybridPfConfig = serde_json::from_str(&json).unwrap();
+            assert_eq!(back, c);
+        }
+    }
+}

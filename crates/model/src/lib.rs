@@ -1,0 +1,19 @@
+//! HybridPF in burn: configs and presets, EdgeConv, the Long and Short modules,
+//! the inference step and the StraightPCF weight importer. No I/O beyond
+//! reading and writing model files, no protocol; one model code for every
+//! backend (burn picks the backend through the `Device`).
+
+pub mod config;
+pub mod decoder;
+pub mod edgeconv;
+pub mod encoder;
+pub mod import;
+pub mod inference;
+pub mod knn;
+pub mod network;
+pub mod weights;
+
+pub use config::{HybridPfConfig, ParameterCounts, ShortDecoder};
+pub use inference::{StepSchedule, denoise};
+pub use network::HybridPf;
+pub use weights::ModelMeta;

@@ -1,0 +1,109 @@
+//! HybridPF (model-spec §2): LongModule (E_L + D_L) and ShortModule (E_S + D_S).
+//!
+//!     h_L = E_L(x);  v = D_L(h_L) (training only);  s = D_S(E_S([x ‖ h_L]))
+//!
+//! E_S's first graph is E_L's first graph (both on xyz), so it is built once.
+
+use burn::prelude::*;
+
+use crate::config::{HybridPfConfig, ShortDecoder};
+use crate::decoder::{EdgeConvDecoder, EdgeConvDecoderConfig, FcDecoder, FcDecoderConfig};
+use crate::encoder::{EncoderOutput, FeatureEncoder, FeatureEncoderConfig};
+use crate::knn::knn;
+
+#[derive(Module, Debug)]
+pub struct HybridPf {
+    pub long_encoder: FeatureEncoder,
+    pub long_decoder: FcDecoder,
+    pub short_encoder: FeatureEncoder,
+    /// D_S for HybridPF; `None` in the v1 ablation.
+    pub short_edge_decoder: Option<EdgeConvDecoder>,
+    /// D_S for the v1 ablation.
+    pub short_fc_decoder: Option<FcDecoder>,
+    pub long_conditioning: bool,
+    pub k: usize,
+}
+
+impl HybridPfConfig {
+    pub fn init(&self, device: &Device) -> HybridPf {
+        let short_in = 3 + if self.long_conditioning {
+            self.long_widths[2]
+        } else {
+            0
+        };
+        let (edge, fc) = match self.short_decoder {
+            ShortDecoder::EdgeConv => (
+                Some(
+                    EdgeConvDecoderConfig::new(
+                        self.short_widths[2],
+                        self.short_decoder_widths,
+                        self.k,
+                    )
+                    .init(device),
+                ),
+                None,
+            ),
+            ShortDecoder::FullyConnected => (
+                None,
+                Some(
+                    FcDecoderConfig::new(self.short_widths[2], self.short_decoder_widths)
+                        .with_dropout(self.dropout)
+                        .init(device),
+                ),
+            ),
+        };
+        HybridPf {
+            long_encoder: FeatureEncoderConfig::new(3, self.long_widths, self.k).init(device),
+            long_decoder: FcDecoderConfig::new(self.long_widths[2], self.long_decoder_hidden)
+                .with_dropout(self.dropout)
+                .init(device),
+            short_encoder: FeatureEncoderConfig::new(short_in, self.short_widths, self.k)
+                .init(device),
+            short_edge_decoder: edge,
+            short_fc_decoder: fc,
+            long_conditioning: self.long_conditioning,
+            k: self.k,
+        }
+    }
+}
+
+/// One forward pass: the LongModule's features and the ShortModule's score.
+pub struct HybridPfOutput {
+    pub long: EncoderOutput,
+    pub score: Tensor<3>,
+}
+
+impl HybridPf {
+    /// E_L on `x` [B, N, 3], with its xyz graph.
+    pub fn long_features(&self, x: Tensor<3>) -> (EncoderOutput, Tensor<3, Int>) {
+        let graph1 = knn(x.clone(), self.k);
+        (self.long_encoder.forward(x, &graph1), graph1)
+    }
+
+    /// The LongModule's velocity v = D_L(E_L(x)) (StraightPCF's VelocityModule).
+    pub fn velocity(&self, x: Tensor<3>) -> Tensor<3> {
+        self.long_decoder.forward(self.long_features(x).0.features)
+    }
+
+    /// The score s(x, E_L(x)) and E_L's intermediates.
+    pub fn forward(&self, x: Tensor<3>) -> HybridPfOutput {
+        let (long, graph1) = self.long_features(x.clone());
+        let input = if self.long_conditioning {
+            Tensor::cat(vec![x, long.features.clone()], 2)
+        } else {
+            x
+        };
+        let short = self.short_encoder.forward(input, &graph1);
+        let score = match (&self.short_edge_decoder, &self.short_fc_decoder) {
+            (Some(d), _) => d.forward(short.features),
+            (None, Some(d)) => d.forward(short.features),
+            (None, None) => unreachable!("a HybridPf always has a short decoder"),
+        };
+        HybridPfOutput { long, score }
+    }
+
+    /// The score alone.
+    pub fn score(&self, x: Tensor<3>) -> Tensor<3> {
+        self.forward(x).score
+    }
+}

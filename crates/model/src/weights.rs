@@ -1,0 +1,105 @@
+//! A model on disk: a burnpack record (`NAME.bpk`) and beside it its config and
+//! provenance as JSON (`NAME.json`), so the trainer and the server always
+//! build the network the record was trained for.
+
+use std::path::{Path, PathBuf};
+
+use burn::prelude::*;
+use burn::store::ModuleRecord;
+use burn::tensor::Bytes;
+use thiserror::Error;
+
+use crate::config::HybridPfConfig;
+use crate::network::HybridPf;
+
+#[derive(Debug, Error)]
+pub enum WeightsError {
+    #[error("cannot read {path}: {message}")]
+    Io { path: PathBuf, message: String },
+    #[error("model description {path}: {message}")]
+    Meta { path: String, message: String },
+    #[error("model record does not fit its config: {0}")]
+    Record(String),
+}
+
+/// What a record is and where it came from.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ModelMeta {
+    pub architecture: String,
+    pub config: HybridPfConfig,
+    /// Where the weights come from, in words (training run, warm start, licence notes).
+    pub provenance: String,
+    /// True for a stand-in that is not a trained denoiser.
+    #[serde(default)]
+    pub placeholder: bool,
+}
+
+impl ModelMeta {
+    pub fn new(config: HybridPfConfig, provenance: impl Into<String>, placeholder: bool) -> Self {
+        Self {
+            architecture: "hybridpf".into(),
+            config,
+            provenance: provenance.into(),
+            placeholder,
+        }
+    }
+}
+
+/// The JSON path beside a record path.
+pub fn meta_path(record: &Path) -> PathBuf {
+    record.with_extension("json")
+}
+
+/// Writes `record` (`.bpk`) and its description (`.json` beside it).
+pub fn save(model: &HybridPf, meta: &ModelMeta, record: &Path) -> Result<(), WeightsError> {
+    let io = |message: String| WeightsError::Io {
+        path: record.to_path_buf(),
+        message,
+    };
+    model
+        .clone()
+        .save_file(record)
+        .map_err(|e| io(e.to_string()))?;
+    let json = serde_json::to_string_pretty(meta).expect("meta serialises");
+    std::fs::write(meta_path(record), json + "\n").map_err(|e| io(e.to_string()))
+}
+
+/// Reads a record and its description from disk onto `device`.
+pub fn load(record: &Path, device: &Device) -> Result<(HybridPf, ModelMeta), WeightsError> {
+    let meta_file = meta_path(record);
+    let json = std::fs::read_to_string(&meta_file).map_err(|e| WeightsError::Io {
+        path: meta_file.clone(),
+        message: e.to_string(),
+    })?;
+    let bytes = std::fs::read(record).map_err(|e| WeightsError::Io {
+        path: record.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    load_bytes(&bytes, &json, &meta_file.display().to_string(), device)
+}
+
+/// Builds the model a description names and loads `record` bytes into it.
+pub fn load_bytes(
+    record: &[u8],
+    meta_json: &str,
+    meta_name: &str,
+    device: &Device,
+) -> Result<(HybridPf, ModelMeta), WeightsError> {
+    let meta: ModelMeta = serde_json::from_str(meta_json).map_err(|e| WeightsError::Meta {
+        path: meta_name.into(),
+        message: e.to_string(),
+    })?;
+    if meta.architecture != "hybridpf" {
+        return Err(WeightsError::Meta {
+            path: meta_name.into(),
+            message: format!("architecture '{}' is not hybridpf", meta.architecture),
+        });
+    }
+    let model = meta.config.init(device);
+    let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(record.to_vec()))
+        .map_err(|e| WeightsError::Record(e.to_string()))?;
+    let model = model
+        .try_load_record(record)
+        .map_err(|e| WeightsError::Record(e.to_string()))?;
+    Ok((model, meta))
+}
