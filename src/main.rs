@@ -2,6 +2,7 @@
 
 mod commands;
 mod files;
+mod models;
 
 use std::process::ExitCode;
 
@@ -28,6 +29,8 @@ enum Command {
     Sample(commands::sample::SampleArgs),
     /// Add synthetic noise to a cloud (σ = level × bounding-sphere radius).
     Noise(commands::noise::NoiseArgs),
+    /// Describe the embedded (or a given) model and the presets.
+    Info(commands::info::InfoArgs),
 }
 
 fn main() -> ExitCode {
@@ -37,6 +40,7 @@ fn main() -> ExitCode {
         Command::Eval(args) => commands::eval::run(args),
         Command::Sample(args) => commands::sample::run(args),
         Command::Noise(args) => commands::noise::run(args),
+        Command::Info(args) => commands::info::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -113,9 +113,27 @@ fn filter_refuses_what_it_cannot_do_and_bad_files() {
     let dir = tempfile::tempdir().unwrap();
     let input = fixtures().join("open3d_ascii.ply");
     let out = dir.path().join("o.ply");
-    let msg = run_err(bin().arg("filter").arg(&input).arg(&out));
-    assert!(msg.contains("--iterations 0"), "{msg}");
-    assert!(!out.exists());
+    if !cfg!(feature = "wgpu") {
+        let msg = run_err(
+            bin()
+                .arg("filter")
+                .arg(&input)
+                .arg(&out)
+                .args(["--backend", "wgpu"]),
+        );
+        assert!(msg.contains("no GPU backend"), "{msg}");
+        assert!(!out.exists());
+    }
+    let msg = run_err(
+        bin()
+            .arg("filter")
+            .arg(&input)
+            .arg(&out)
+            .args(["--model", "/nonexistent/model.bpk"]),
+    );
+    assert!(msg.contains("model.json"), "{msg}");
+    let msg = run_err(bin().arg("filter").arg(&input).arg(&out).arg("--alpha=-1"));
+    assert!(msg.contains("positive number"), "{msg}");
 
     let bad = dir.path().join("bad.ply");
     std::fs::write(&bad, b"ply\nformat binary_little_endian 1.0\nelement vertex 4000000000\nproperty float x\nproperty float y\nproperty float z\nend_header\n\0\0\0\0").unwrap();
@@ -159,6 +177,76 @@ fn filter_refuses_what_it_cannot_do_and_bad_files() {
         "100",
     ]));
     assert!(msg.contains("over the 100-byte limit"), "{msg}");
+}
+
+#[test]
+fn the_embedded_model_filters_every_point_in_order() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = fixtures().join("meshlab_faces_rgba_quality.ply");
+    let out = dir.path().join("o.ply");
+    let run = run_ok(
+        bin()
+            .arg("filter")
+            .arg(&input)
+            .arg(&out)
+            .args(["--patch-size", "100"]),
+    );
+    let stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(stderr.contains("alpha=auto: estimated noise"), "{stderr}");
+    let (a, b) = (std::fs::read(&input).unwrap(), std::fs::read(&out).unwrap());
+    let (ca, cb) = (
+        read_ply(&a, &ReadLimits::default()).unwrap(),
+        read_ply(&b, &ReadLimits::default()).unwrap(),
+    );
+    assert_eq!(ca.len(), cb.len());
+    assert_eq!(
+        ca.elements
+            .iter()
+            .map(|e| &e.properties)
+            .collect::<Vec<_>>()
+            .len(),
+        cb.elements.len()
+    );
+    for (ea, eb) in ca.elements.iter().zip(&cb.elements) {
+        for (pa, pb) in ea.properties.iter().zip(&eb.properties) {
+            assert_eq!(
+                (pa.name.as_str(), pa.kind, &pa.column),
+                (pb.name.as_str(), pb.kind, &pb.column)
+            );
+        }
+    }
+    let info = run_ok(bin().args(["info", "--json"]));
+    let info: serde_json::Value = serde_json::from_slice(&info.stdout).unwrap();
+    if info["placeholder"].as_bool() == Some(true) {
+        // The placeholder's score head is zero: points must come back exactly.
+        assert!(stderr.contains("placeholder"), "{stderr}");
+        assert_eq!(ca.positions, cb.positions);
+    } else {
+        let moved = ca
+            .positions
+            .iter()
+            .zip(&cb.positions)
+            .filter(|(p, q)| p != q)
+            .count();
+        assert!(moved > ca.len() / 2, "a trained model moves most points");
+    }
+}
+
+#[test]
+fn info_reports_the_presets() {
+    let out = run_ok(bin().args(["info", "--json"]));
+    let info: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(info["architecture"], "hybridpf");
+    assert_eq!(info["presets"]["paper"]["parameters"], 481_606);
+    assert_eq!(info["presets"]["paper"]["inference_parameters"], 398_531);
+    assert!(
+        info["parameters"].as_u64().unwrap() > 0
+            && info["inference_parameters"].as_u64().unwrap() > 0
+    );
+    assert!(info["provenance"].as_str().unwrap().len() > 20);
+    assert_eq!(info["backend"], "cpu");
+    let text = String::from_utf8(run_ok(bin().arg("info")).stdout).unwrap();
+    assert!(text.contains("preset paper"), "{text}");
 }
 
 #[test]

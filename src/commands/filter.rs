@@ -2,8 +2,12 @@ use std::io::IsTerminal;
 use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
-use hybridpf_engine::{Identity, PatchConfig, filter_positions};
+use hybridpf_engine::{
+    BackendKind, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, filter_positions,
+};
+use hybridpf_model::StepSchedule;
 use hybridpf_pointcloud::Encoding;
+use hybridpf_pointcloud::noise_level::estimate_noise_level;
 use hybridpf_pointcloud::ply::ReadLimits;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -50,8 +54,6 @@ pub struct FilterArgs {
 #[derive(Clone, Copy, Debug)]
 pub enum Alpha {
     Auto,
-    // Read by the network path, which arrives with the model.
-    #[allow(dead_code)]
     Fixed(f64),
 }
 
@@ -73,6 +75,28 @@ impl std::str::FromStr for Alpha {
 pub enum Backend {
     Cpu,
     Wgpu,
+}
+
+impl Backend {
+    pub fn kind(self) -> BackendKind {
+        match self {
+            Backend::Cpu => BackendKind::Cpu,
+            Backend::Wgpu => BackendKind::Wgpu,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        self.kind().as_str()
+    }
+
+    /// The backends this binary was built with.
+    pub fn in_build() -> Vec<&'static str> {
+        let mut v = vec!["cpu"];
+        if cfg!(feature = "wgpu") {
+            v.push("wgpu");
+        }
+        v
+    }
 }
 
 #[derive(Clone, Copy, Debug, ValueEnum)]
@@ -98,15 +122,6 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
             "--patch-size and --coverage must be positive".into(),
         ));
     }
-    if args.iterations > 0 {
-        // The network arrives with the model issue; until then only the
-        // zero-step pipeline (patching and stitching) is available, and saying
-        // so beats silently returning the input.
-        let _ = (args.alpha, args.model.as_ref(), args.backend);
-        return Err(CliError::Usage(
-            "this build has no denoising network yet; run with --iterations 0 to pass the cloud through patching and stitching".into(),
-        ));
-    }
     let limits = ReadLimits {
         max_bytes: args.max_bytes,
         max_points: args.max_points,
@@ -116,6 +131,44 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
     let config = PatchConfig {
         patch_size: args.patch_size,
         coverage: args.coverage,
+    };
+
+    let mut denoiser: Box<dyn PatchDenoiser> = if args.iterations == 0 {
+        Box::new(Identity)
+    } else {
+        let device = args
+            .backend
+            .kind()
+            .device()
+            .map_err(|e| CliError::Usage(e.to_string()))?;
+        let (model, meta) = crate::models::load(args.model.as_deref(), &device)?;
+        if meta.placeholder {
+            eprintln!(
+                "warning: the model is a placeholder, not a trained denoiser ({})",
+                meta.provenance
+            );
+        }
+        let schedule = match args.alpha {
+            Alpha::Fixed(alpha) => StepSchedule {
+                alpha: alpha as f32,
+                iterations: args.iterations,
+            },
+            Alpha::Auto => {
+                let sigma = estimate_noise_level(&cloud.positions).unwrap_or(0.0);
+                let schedule = StepSchedule {
+                    iterations: args.iterations,
+                    ..StepSchedule::for_noise(sigma, cloud.len())
+                };
+                eprintln!(
+                    "alpha=auto: estimated noise {:.2} % of the bounding radius, α = {:.2}, {} steps",
+                    sigma * 100.0,
+                    schedule.alpha,
+                    schedule.iterations
+                );
+                schedule
+            }
+        };
+        Box::new(ModelDenoiser::new(model, device, schedule))
     };
 
     let bar = if std::io::stderr().is_terminal() {
@@ -132,7 +185,7 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
     let filtered = filter_positions(
         &cloud.positions,
         &config,
-        &mut Identity,
+        denoiser.as_mut(),
         args.batch,
         &mut |done, total| {
             bar.set_length(total as u64);

@@ -1,4 +1,5 @@
 pub mod eval;
 pub mod filter;
+pub mod info;
 pub mod noise;
 pub mod sample;

@@ -107,3 +107,92 @@ impl HybridPf {
         self.forward(x).score
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn built_networks_have_the_counted_parameters() {
+        let device = Device::flex();
+        for name in HybridPfConfig::PRESETS {
+            for config in [
+                HybridPfConfig::preset(name).unwrap(),
+                HybridPfConfig::preset(name).unwrap().v1(),
+                HybridPfConfig::preset(name).unwrap().baseline_score(),
+            ] {
+                let model = config.init(&device);
+                // burn also counts BatchNorm running mean and variance: 2 per channel.
+                let bn_channels: usize = config.long_decoder_hidden.iter().sum::<usize>()
+                    + if config.short_decoder == ShortDecoder::FullyConnected {
+                        config.short_decoder_widths.iter().sum::<usize>()
+                    } else {
+                        0
+                    };
+                assert_eq!(
+                    model.num_params(),
+                    config.parameter_counts().total + 2 * bn_channels,
+                    "{config:?}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn every_preset_and_ablation_runs_forward() {
+        let device = Device::flex();
+        let x = Tensor::<3>::random(
+            [2, 40, 3],
+            burn::tensor::Distribution::Normal(0.0, 0.1),
+            &device,
+        );
+        for name in HybridPfConfig::PRESETS {
+            for config in [
+                HybridPfConfig::preset(name).unwrap(),
+                HybridPfConfig::preset(name).unwrap().v1(),
+                HybridPfConfig::preset(name).unwrap().baseline_score(),
+            ] {
+                let model = config.init(&device);
+                let out = model.forward(x.clone());
+                assert_eq!(out.score.dims(), [2, 40, 3]);
+                assert_eq!(out.long.features.dims(), [2, 40, config.long_widths[2]]);
+                assert_eq!(model.velocity(x.clone()).dims(), [2, 40, 3]);
+                let v: Vec<f32> = out.score.into_data().try_to_vec::<f32>().unwrap();
+                assert!(v.iter().all(|s| s.is_finite()));
+            }
+        }
+    }
+
+    #[test]
+    fn patches_in_a_batch_do_not_see_each_other() {
+        let device = Device::flex();
+        let model = HybridPfConfig::fast().init(&device);
+        let a = Tensor::<3>::random(
+            [1, 40, 3],
+            burn::tensor::Distribution::Normal(0.0, 0.1),
+            &device,
+        );
+        let b = Tensor::<3>::random(
+            [1, 40, 3],
+            burn::tensor::Distribution::Normal(0.0, 0.1),
+            &device,
+        );
+        let alone: Vec<f32> = model
+            .score(a.clone())
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let batched = model.score(Tensor::cat(vec![a, b], 0));
+        let first: Vec<f32> = batched
+            .narrow(0, 0, 1)
+            .into_data()
+            .try_to_vec::<f32>()
+            .unwrap();
+        let worst = alone
+            .iter()
+            .zip(&first)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max);
+        assert!(worst < 1e-5, "{worst}");
+    }
+}

@@ -1,0 +1,32 @@
+//! The model the CLI and server run: the embedded default (models/) or a file.
+
+use std::path::Path;
+
+use burn::prelude::*;
+use hybridpf_model::HybridPf;
+use hybridpf_model::weights::{self, ModelMeta};
+
+use crate::files::CliError;
+
+/// The default record and its description, compiled into the binary.
+pub const DEFAULT_RECORD: &[u8] = include_bytes!("../models/default.bpk");
+pub const DEFAULT_META: &str = include_str!("../models/default.json");
+
+/// Loads `path` (a `.bpk` with its `.json` beside it) or the embedded default.
+pub fn load(path: Option<&Path>, device: &Device) -> Result<(HybridPf, ModelMeta), CliError> {
+    match path {
+        Some(p) => weights::load(p, device),
+        None => weights::load_bytes(
+            DEFAULT_RECORD,
+            DEFAULT_META,
+            "embedded models/default.json",
+            device,
+        ),
+    }
+    .map_err(|e| CliError::Pipeline(e.to_string()))
+}
+
+/// The embedded description alone (no weights loaded).
+pub fn embedded_meta() -> ModelMeta {
+    serde_json::from_str(DEFAULT_META).expect("the embedded model description is valid JSON")
+}
