@@ -122,6 +122,50 @@ impl HybridPfConfig {
     }
 }
 
+impl HybridPfConfig {
+    /// Multiply-accumulates of one score evaluation s(x) on a patch of `n`
+    /// points (E_L, E_S, D_S; kNN distance matmuls included), with the first
+    /// edge Linear applied per node.
+    pub fn inference_macs(&self, n: usize) -> u64 {
+        let (n, k) = (n as u64, self.k as u64);
+        let edge_conv = |c_in: usize, c_out: usize| {
+            let (c_in, c_out) = (c_in as u64, c_out as u64);
+            // Two per-node projections and the self branch, then the per-edge Linear.
+            3 * n * c_in * c_out + n * k * c_out * c_out
+        };
+        let knn = |c: usize| n * n * c as u64;
+        let encoder = |c_in: usize, w: [usize; 3], first_graph: bool| {
+            edge_conv(c_in, w[0])
+                + edge_conv(w[0], w[1])
+                + edge_conv(w[0] + w[1], w[2])
+                + if first_graph { knn(3) } else { 0 }
+                + knn(w[0])
+                + knn(w[1])
+        };
+        let short_in = 3 + if self.long_conditioning {
+            self.long_widths[2]
+        } else {
+            0
+        };
+        let [d1, d2] = self.short_decoder_widths;
+        let short_decoder = match self.short_decoder {
+            ShortDecoder::EdgeConv => {
+                edge_conv(self.short_widths[2], d1)
+                    + edge_conv(d1, d2)
+                    + knn(self.short_widths[2])
+                    + knn(d1)
+                    + n * d2 as u64 * 3
+            }
+            ShortDecoder::FullyConnected => {
+                n * (self.short_widths[2] * d1 + d1 * d2 + d2 * 3) as u64
+            }
+        };
+        encoder(3, self.long_widths, true)
+            + encoder(short_in, self.short_widths, false)
+            + short_decoder
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 pub struct ParameterCounts {
     /// Everything trained, D_L included.

@@ -1,6 +1,7 @@
 //! Batched kNN graphs on the backend.
 
 use burn::prelude::*;
+use rayon::prelude::*;
 
 /// The `k` nearest neighbours of every point of every patch, the point itself
 /// excluded (the reference asks for k + 1 and removes the self loop by index;
@@ -37,9 +38,45 @@ pub fn knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
     };
     let device = d.device();
     let eye: Tensor<3> = Tensor::<2>::eye(n, &device).unsqueeze();
-    let d = d + eye.mul_scalar(1e30);
-    let (_, idx) = d.neg().topk_with_indices(k, 2);
-    idx
+    smallest_k(d + eye.mul_scalar(1e30), k)
+}
+
+/// Indices of the `k` smallest entries of each row of `d` [B, N, M], smallest first.
+///
+/// GPU backends have a native top-k. burn's CPU backend implements top-k by
+/// sorting every row in full, which measured 52 ms per 1000-point patch and
+/// graph here — most of a forward pass; on the CPU the rows are instead
+/// partially selected (O(M) each, in parallel), ties broken by index.
+fn smallest_k(d: Tensor<3>, k: usize) -> Tensor<3, Int> {
+    let device = d.device();
+    if device != Device::flex() {
+        return d.neg().topk_with_indices(k, 2).1;
+    }
+    let [b, n, m] = d.dims();
+    let values: Vec<f32> = d
+        .into_data()
+        .try_to_vec::<f32>()
+        .expect("float32 distances");
+    let mut idx = vec![0i32; b * n * k];
+    idx.par_chunks_mut(k)
+        .zip(values.par_chunks(m))
+        .for_each_init(
+            || Vec::with_capacity(m),
+            |order: &mut Vec<u32>, (out, row)| {
+                order.clear();
+                order.extend(0..m as u32);
+                let cmp =
+                    |a: &u32, b: &u32| row[*a as usize].total_cmp(&row[*b as usize]).then(a.cmp(b));
+                if k < m {
+                    order.select_nth_unstable_by(k - 1, cmp);
+                }
+                order[..k].sort_unstable_by(cmp);
+                for (o, &i) in out.iter_mut().zip(order.iter()) {
+                    *o = i as i32;
+                }
+            },
+        );
+    Tensor::from_data(TensorData::new(idx, [b, n, k]), &device)
 }
 
 /// Gathers neighbour rows: `values` [B, N, C], `idx` [B, N, K] → [B, N, K, C].
