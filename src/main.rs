@@ -3,6 +3,7 @@
 mod commands;
 mod files;
 mod models;
+mod server;
 
 use std::process::ExitCode;
 
@@ -21,6 +22,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the service: HTTP and gRPC over one batched executor.
+    Serve(server::ServeArgs),
     /// Filter a PLY file: decode → patch → infer → stitch → encode.
     Filter(commands::filter::FilterArgs),
     /// Chamfer distance (and P2M with --mesh) of a filtered cloud, ×10⁴.
@@ -36,6 +39,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Serve(args) => server::run(args),
         Command::Filter(args) => commands::filter::run(args),
         Command::Eval(args) => commands::eval::run(args),
         Command::Sample(args) => commands::sample::run(args),

@@ -133,8 +133,14 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
         coverage: args.coverage,
     };
 
-    let mut denoiser: Box<dyn PatchDenoiser> = if args.iterations == 0 {
-        Box::new(Identity)
+    let (mut denoiser, schedule): (Box<dyn PatchDenoiser>, StepSchedule) = if args.iterations == 0 {
+        (
+            Box::new(Identity),
+            StepSchedule {
+                iterations: 0,
+                ..StepSchedule::default()
+            },
+        )
     } else {
         let device = args
             .backend
@@ -168,7 +174,7 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
                 schedule
             }
         };
-        Box::new(ModelDenoiser::new(model, device, schedule))
+        (Box::new(ModelDenoiser::new(model, device)), schedule)
     };
 
     let bar = if std::io::stderr().is_terminal() {
@@ -186,6 +192,7 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
         &cloud.positions,
         &config,
         denoiser.as_mut(),
+        schedule,
         args.batch,
         &mut |done, total| {
             bar.set_length(total as u64);

@@ -39,21 +39,23 @@ impl BackendKind {
 pub struct ModelDenoiser {
     pub model: HybridPf,
     pub device: Device,
-    pub schedule: StepSchedule,
 }
 
 impl ModelDenoiser {
-    pub fn new(model: HybridPf, device: Device, schedule: StepSchedule) -> Self {
+    pub fn new(model: HybridPf, device: Device) -> Self {
         Self {
             model: model.to_device(&device),
             device,
-            schedule,
         }
     }
 }
 
 impl PatchDenoiser for ModelDenoiser {
-    fn denoise(&mut self, patches: &[Vec<[f32; 3]>]) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
+    fn denoise(
+        &mut self,
+        patches: &[Vec<[f32; 3]>],
+        schedule: StepSchedule,
+    ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
         let Some(first) = patches.first() else {
             return Ok(Vec::new());
         };
@@ -72,7 +74,7 @@ impl PatchDenoiser for ModelDenoiser {
             .flat_map(|p| p.iter().flat_map(|q| *q))
             .collect();
         let x = Tensor::<3>::from_data(TensorData::new(flat, [patches.len(), n, 3]), &self.device);
-        let out = denoise(&self.model, x, self.schedule);
+        let out = denoise(&self.model, x, schedule);
         let values: Vec<f32> = out
             .into_data()
             .try_to_vec::<f32>()

@@ -2,9 +2,12 @@
 //! denoiser, stitching the results back. Knows neither files nor sockets.
 
 pub mod executor;
+pub mod metrics;
 pub mod patching;
 pub mod pipeline;
+pub mod queue;
 
 pub use executor::{BackendKind, ModelDenoiser};
 pub use patching::{PatchConfig, PatchPlan};
 pub use pipeline::{DenoiseError, Identity, PatchDenoiser, filter_positions};
+pub use queue::{Engine, EngineError, QueueConfig, Timings};

@@ -1,5 +1,6 @@
 //! The filter pipeline on positions: patch → denoise each patch → stitch.
 
+use hybridpf_model::StepSchedule;
 use thiserror::Error;
 
 use crate::patching::{PatchConfig, PatchPlan};
@@ -15,14 +16,22 @@ pub enum DenoiseError {
 /// Anything that denoises a batch of equally sized, seed-centred patches in
 /// unit-sphere units and returns the moved points in the same order.
 pub trait PatchDenoiser {
-    fn denoise(&mut self, patches: &[Vec<[f32; 3]>]) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError>;
+    fn denoise(
+        &mut self,
+        patches: &[Vec<[f32; 3]>],
+        schedule: StepSchedule,
+    ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError>;
 }
 
 /// Zero denoising steps: every patch comes back as it went in.
 pub struct Identity;
 
 impl PatchDenoiser for Identity {
-    fn denoise(&mut self, patches: &[Vec<[f32; 3]>]) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
+    fn denoise(
+        &mut self,
+        patches: &[Vec<[f32; 3]>],
+        _schedule: StepSchedule,
+    ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
         Ok(patches.to_vec())
     }
 }
@@ -34,6 +43,7 @@ pub fn filter_positions(
     points: &[[f64; 3]],
     config: &PatchConfig,
     denoiser: &mut dyn PatchDenoiser,
+    schedule: StepSchedule,
     batch: usize,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<Vec<[f64; 3]>, DenoiseError> {
@@ -42,7 +52,7 @@ pub fn filter_positions(
     let inputs: Vec<Vec<[f32; 3]>> = (0..total).map(|p| plan.patch_input(points, p)).collect();
     let mut outputs = Vec::with_capacity(total);
     for chunk in inputs.chunks(batch.max(1)) {
-        let out = denoiser.denoise(chunk)?;
+        let out = denoiser.denoise(chunk, schedule)?;
         if out.len() != chunk.len() {
             return Err(DenoiseError::WrongBatch {
                 expected: chunk.len(),
@@ -65,6 +75,7 @@ mod tests {
         fn denoise(
             &mut self,
             patches: &[Vec<[f32; 3]>],
+            _schedule: StepSchedule,
         ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
             Ok(patches
                 .iter()
@@ -86,6 +97,7 @@ mod tests {
                 coverage: 2.0,
             },
             &mut Identity,
+            StepSchedule::default(),
             7,
             &mut |d, t| calls.push((d, t)),
         )
@@ -103,7 +115,15 @@ mod tests {
             patch_size: 50,
             coverage: 3.0,
         };
-        let out = filter_positions(&pts, &config, &mut Shrink(0.5), 4, &mut |_, _| {}).unwrap();
+        let out = filter_positions(
+            &pts,
+            &config,
+            &mut Shrink(0.5),
+            StepSchedule::default(),
+            4,
+            &mut |_, _| {},
+        )
+        .unwrap();
         let plan = PatchPlan::new(&pts, &config);
         for (i, p) in out.iter().enumerate() {
             // Shrinking towards the seed by half: the result is the midpoint of point and its owner's seed.
@@ -123,6 +143,7 @@ mod tests {
             fn denoise(
                 &mut self,
                 patches: &[Vec<[f32; 3]>],
+                _schedule: StepSchedule,
             ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
                 Ok(patches[1..].to_vec())
             }
@@ -135,6 +156,7 @@ mod tests {
                 coverage: 2.0,
             },
             &mut Lossy,
+            StepSchedule::default(),
             8,
             &mut |_, _| {},
         );

@@ -239,18 +239,49 @@ mod tests {
     }
 
     #[test]
-    fn quadric_fit_ignores_curvature() {
-        // Points exactly on a paraboloid: the quadric fits them, no residual.
-        let pts: Vec<[f64; 3]> = (0..100)
-            .map(|i| {
-                let (u, v) = ((i % 10) as f64 * 0.01, (i / 10) as f64 * 0.01);
-                [u, v, 3.0 * u * u - v * v + 0.5 * u * v]
-            })
-            .collect();
-        let nbrs: Vec<Neighbour> = (0..100)
+    fn quadric_fit_removes_curvature_that_a_plane_fit_keeps() {
+        let grid = |f: &dyn Fn(f64, f64) -> f64| -> Vec<[f64; 3]> {
+            (0..400)
+                .map(|i| {
+                    let (u, v) = (
+                        (i % 20) as f64 * 0.005 - 0.05,
+                        (i / 20) as f64 * 0.005 - 0.05,
+                    );
+                    [u, v, f(u, v)]
+                })
+                .collect()
+        };
+        let nbrs: Vec<Neighbour> = (0..400)
             .map(|index| Neighbour { index, dist2: 0.0 })
             .collect();
-        assert!(quadric_residual_variance(&pts, &nbrs) < 1e-20);
+        // A tilted plane fits exactly.
+        let plane = grid(&|u, v| 0.3 * u - 0.2 * v);
+        assert!(quadric_residual_variance(&plane, &nbrs) < 1e-24);
+        // A curved patch: the plane-fit variance (smallest covariance eigenvalue) is
+        // dominated by the curvature, the quadric residual is orders of magnitude smaller.
+        let bowl = grid(&|u, v| 2.0 * u * u + v * v);
+        let plane_variance = {
+            let mut mean = [0.0; 3];
+            for p in &bowl {
+                for a in 0..3 {
+                    mean[a] += p[a] / 400.0;
+                }
+            }
+            let mut c = [[0.0; 3]; 3];
+            for p in &bowl {
+                for i in 0..3 {
+                    for j in 0..3 {
+                        c[i][j] += (p[i] - mean[i]) * (p[j] - mean[j]) / 400.0;
+                    }
+                }
+            }
+            smallest_eigenvalue(&c)
+        };
+        let quadric = quadric_residual_variance(&bowl, &nbrs);
+        assert!(
+            quadric < plane_variance * 1e-2,
+            "{quadric} vs {plane_variance}"
+        );
     }
 
     #[test]

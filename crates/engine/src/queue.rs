@@ -1,0 +1,411 @@
+//! The batching queue and the executor thread (the text-embeddings-inference
+//! shape): requests become patches in one bounded queue owned by one task; a
+//! thread that owns the model and its device takes the next batch as soon as it
+//! is free, so patches of different requests share a batch; results go back
+//! per request. Admission is by cost: one semaphore counted in patches.
+
+use std::collections::VecDeque;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use hybridpf_model::StepSchedule;
+use thiserror::Error;
+use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc, oneshot};
+
+use crate::metrics::EngineMetrics;
+use crate::patching::{PatchConfig, PatchPlan};
+use crate::pipeline::PatchDenoiser;
+
+#[derive(Clone, Copy, Debug)]
+pub struct QueueConfig {
+    /// Most patches in one executor batch.
+    pub max_batch_patches: usize,
+    /// How long the executor may wait to fill a batch (0: take what is there).
+    pub max_wait: Duration,
+    /// Patches admitted at once, queued or running, over all requests.
+    pub capacity_patches: usize,
+    pub patch: PatchConfig,
+}
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum EngineError {
+    #[error("the queue is full ({needed} patches needed, {free} of {capacity} free); retry later")]
+    QueueFull {
+        needed: usize,
+        free: usize,
+        capacity: usize,
+    },
+    #[error("the cloud needs {needed} patches, more than the server's capacity of {capacity}")]
+    TooLarge { needed: usize, capacity: usize },
+    #[error("the deadline passed before the cloud was filtered")]
+    DeadlineExceeded,
+    #[error("the server is shutting down")]
+    ShuttingDown,
+    #[error("the executor failed: {0}")]
+    Executor(String),
+    #[error("the cloud is empty")]
+    Empty,
+}
+
+/// Timings of one request, seconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Timings {
+    pub queue: f64,
+    pub inference: f64,
+    pub total: f64,
+}
+
+struct Job {
+    patches: Arc<Vec<Vec<[f32; 3]>>>,
+    schedule: StepSchedule,
+    deadline: Option<Instant>,
+    enqueued: Instant,
+    state: Mutex<JobState>,
+    abandoned: AtomicBool,
+}
+
+struct JobState {
+    outputs: Vec<Option<Vec<[f32; 3]>>>,
+    remaining: usize,
+    first_started: Option<Instant>,
+    inference: f64,
+    reply: Option<oneshot::Sender<Result<(Vec<Vec<[f32; 3]>>, Timings), EngineError>>>,
+}
+
+impl Job {
+    fn finish(&self, result: Result<(), EngineError>) {
+        let mut st = self.state.lock().expect("job state lock");
+        let Some(reply) = st.reply.take() else { return };
+        let msg = result.map(|()| {
+            let outputs = st
+                .outputs
+                .iter_mut()
+                .map(|o| o.take().expect("every patch done"))
+                .collect();
+            let queue = st
+                .first_started
+                .map_or(0.0, |t| (t - self.enqueued).as_secs_f64());
+            (
+                outputs,
+                Timings {
+                    queue,
+                    inference: st.inference,
+                    total: 0.0,
+                },
+            )
+        });
+        let _ = reply.send(msg);
+    }
+
+    fn is_gone(&self) -> bool {
+        self.abandoned.load(Ordering::Relaxed)
+            || self
+                .state
+                .lock()
+                .map(|s| s.reply.as_ref().is_none_or(|r| r.is_closed()))
+                .unwrap_or(true)
+    }
+}
+
+/// One patch waiting in the queue.
+struct Entry {
+    job: Arc<Job>,
+    patch: usize,
+}
+
+enum Command {
+    Push(Arc<Job>),
+    /// The executor asks for its next batch.
+    Next(oneshot::Sender<Vec<Entry>>),
+}
+
+/// The engine: submit clouds, get filtered positions back.
+#[derive(Clone)]
+pub struct Engine {
+    commands: mpsc::UnboundedSender<Command>,
+    permits: Arc<Semaphore>,
+    config: QueueConfig,
+    pub metrics: Arc<EngineMetrics>,
+}
+
+impl Engine {
+    /// Starts the queue task (on the current tokio runtime) and the executor thread.
+    pub fn start(
+        denoiser: Box<dyn PatchDenoiser + Send>,
+        config: QueueConfig,
+        metrics: Arc<EngineMetrics>,
+    ) -> Self {
+        let (tx, rx) = mpsc::unbounded_channel();
+        tokio::spawn(queue_task(rx, config, metrics.clone()));
+        let executor_tx = tx.clone();
+        let executor_metrics = metrics.clone();
+        std::thread::Builder::new()
+            .name("hybridpf-executor".into())
+            .spawn(move || executor_loop(denoiser, executor_tx, executor_metrics))
+            .expect("spawn the executor thread");
+        Self {
+            commands: tx,
+            permits: Arc::new(Semaphore::new(config.capacity_patches)),
+            config,
+            metrics,
+        }
+    }
+
+    pub fn config(&self) -> &QueueConfig {
+        &self.config
+    }
+
+    /// Patches admitted right now (queued or running).
+    pub fn patches_in_flight(&self) -> usize {
+        self.config.capacity_patches - self.permits.available_permits()
+    }
+
+    /// Stops admitting: later requests fail with `ShuttingDown`; admitted ones finish.
+    pub fn close(&self) {
+        self.permits.close();
+    }
+
+    /// Waits until every admitted patch is done, or `timeout` passes.
+    pub async fn drained(&self, timeout: Duration) -> bool {
+        let deadline = Instant::now() + timeout;
+        while self.patches_in_flight() > 0 {
+            if Instant::now() >= deadline {
+                return false;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        true
+    }
+
+    /// Filters `points` (finite, non-empty) with `schedule`: patch, admit, queue, stitch.
+    pub async fn filter(
+        &self,
+        points: Arc<Vec<[f64; 3]>>,
+        schedule: StepSchedule,
+        deadline: Option<Instant>,
+    ) -> Result<(Vec<[f64; 3]>, Timings), EngineError> {
+        if points.is_empty() {
+            return Err(EngineError::Empty);
+        }
+        let start = Instant::now();
+        let patch_config = self.config.patch;
+        let plan_points = points.clone();
+        let (plan, inputs) = tokio::task::spawn_blocking(move || {
+            let plan = PatchPlan::new(&plan_points, &patch_config);
+            let inputs: Vec<_> = (0..plan.patches.len())
+                .map(|p| plan.patch_input(&plan_points, p))
+                .collect();
+            (plan, inputs)
+        })
+        .await
+        .map_err(|e| EngineError::Executor(e.to_string()))?;
+        let _permit = self.admit(inputs.len())?;
+        let inputs = Arc::new(inputs);
+        let (reply, answer) = oneshot::channel();
+        let n = inputs.len();
+        let job = Arc::new(Job {
+            patches: inputs.clone(),
+            schedule,
+            deadline,
+            enqueued: Instant::now(),
+            state: Mutex::new(JobState {
+                outputs: vec![None; n],
+                remaining: n,
+                first_started: None,
+                inference: 0.0,
+                reply: Some(reply),
+            }),
+            abandoned: AtomicBool::new(false),
+        });
+        // Marks the job abandoned if this future is dropped (the client went
+        // away), so its queued patches are skipped rather than computed.
+        let _abandon = Abandon(job.clone());
+        self.commands
+            .send(Command::Push(job))
+            .map_err(|_| EngineError::ShuttingDown)?;
+        let (outputs, mut timings) = answer.await.map_err(|_| EngineError::ShuttingDown)??;
+        let stitch_start = Instant::now();
+        let stitched = tokio::task::spawn_blocking(move || plan.stitch(&points, &inputs, &outputs))
+            .await
+            .map_err(|e| EngineError::Executor(e.to_string()))?;
+        self.metrics
+            .stitch_seconds
+            .observe(stitch_start.elapsed().as_secs_f64());
+        self.metrics.queue_seconds.observe(timings.queue);
+        timings.total = start.elapsed().as_secs_f64();
+        Ok((stitched, timings))
+    }
+
+    fn admit(&self, needed: usize) -> Result<OwnedSemaphorePermit, EngineError> {
+        let capacity = self.config.capacity_patches;
+        if needed > capacity {
+            return Err(EngineError::TooLarge { needed, capacity });
+        }
+        match self.permits.clone().try_acquire_many_owned(needed as u32) {
+            Ok(p) => Ok(p),
+            Err(tokio::sync::TryAcquireError::Closed) => Err(EngineError::ShuttingDown),
+            Err(tokio::sync::TryAcquireError::NoPermits) => Err(EngineError::QueueFull {
+                needed,
+                free: self.permits.available_permits(),
+                capacity,
+            }),
+        }
+    }
+}
+
+/// Sets a job's abandoned flag when the request future is dropped. After the
+/// job completed the flag is harmless: nothing is queued for it any more.
+struct Abandon(Arc<Job>);
+
+impl Drop for Abandon {
+    fn drop(&mut self) {
+        self.0.abandoned.store(true, Ordering::Relaxed);
+    }
+}
+
+/// The queue actor: owns the pending patches and hands batches to the executor.
+async fn queue_task(
+    mut rx: mpsc::UnboundedReceiver<Command>,
+    config: QueueConfig,
+    metrics: Arc<EngineMetrics>,
+) {
+    let mut pending: VecDeque<Entry> = VecDeque::new();
+    let mut waiting: Option<(oneshot::Sender<Vec<Entry>>, Instant)> = None;
+    loop {
+        if let Some((_, since)) = &waiting {
+            drop_dead(&mut pending);
+            let full = pending.len() >= config.max_batch_patches;
+            if !pending.is_empty() && (full || since.elapsed() >= config.max_wait) {
+                let (tx, _) = waiting.take().expect("checked above");
+                let batch = take_batch(&mut pending, config.max_batch_patches);
+                metrics.queue_depth_patches.set(pending.len() as f64);
+                if let Err(batch) = tx.send(batch) {
+                    // The executor is gone; put the patches back for nobody: fail their jobs.
+                    for e in batch {
+                        e.job.finish(Err(EngineError::ShuttingDown));
+                    }
+                }
+                continue;
+            }
+        }
+        let wait = match &waiting {
+            Some((_, since)) if !pending.is_empty() => {
+                config.max_wait.saturating_sub(since.elapsed())
+            }
+            _ => Duration::from_secs(3600),
+        };
+        tokio::select! {
+            cmd = rx.recv() => match cmd {
+                None => break,
+                Some(Command::Push(job)) => {
+                    for patch in 0..job.patches.len() {
+                        pending.push_back(Entry { job: job.clone(), patch });
+                    }
+                    metrics.queue_depth_patches.set(pending.len() as f64);
+                }
+                Some(Command::Next(tx)) => waiting = Some((tx, Instant::now())),
+            },
+            _ = tokio::time::sleep(wait) => {}
+        }
+    }
+}
+
+/// Removes patches of jobs whose client left or whose deadline passed (the
+/// latter are answered with DeadlineExceeded).
+fn drop_dead(pending: &mut VecDeque<Entry>) {
+    let now = Instant::now();
+    pending.retain(|e| {
+        if e.job.deadline.is_some_and(|d| d <= now) {
+            e.job.finish(Err(EngineError::DeadlineExceeded));
+            return false;
+        }
+        !e.job.is_gone()
+    });
+}
+
+/// Up to `max` patches sharing the first one's schedule, in queue order.
+fn take_batch(pending: &mut VecDeque<Entry>, max: usize) -> Vec<Entry> {
+    let Some(first) = pending.front() else {
+        return Vec::new();
+    };
+    let schedule = first.job.schedule;
+    let mut batch = Vec::with_capacity(max.min(pending.len()));
+    let mut rest = VecDeque::with_capacity(pending.len());
+    for e in pending.drain(..) {
+        if batch.len() < max && e.job.schedule == schedule {
+            batch.push(e);
+        } else {
+            rest.push_back(e);
+        }
+    }
+    *pending = rest;
+    batch
+}
+
+/// The executor thread: owns the denoiser (model and device), runs one batch at a time.
+fn executor_loop(
+    mut denoiser: Box<dyn PatchDenoiser + Send>,
+    commands: mpsc::UnboundedSender<Command>,
+    metrics: Arc<EngineMetrics>,
+) {
+    loop {
+        let (tx, rx) = oneshot::channel();
+        if commands.send(Command::Next(tx)).is_err() {
+            return;
+        }
+        let Ok(batch) = rx.blocking_recv() else {
+            return;
+        };
+        if batch.is_empty() {
+            continue;
+        }
+        let started = Instant::now();
+        let schedule = batch[0].job.schedule;
+        let inputs: Vec<Vec<[f32; 3]>> = batch
+            .iter()
+            .map(|e| e.job.patches[e.patch].clone())
+            .collect();
+        let result = denoiser.denoise(&inputs, schedule);
+        let seconds = started.elapsed().as_secs_f64();
+        metrics.batch_size_patches.observe(batch.len() as f64);
+        metrics.inference_seconds.observe(seconds);
+        match result {
+            Ok(outputs) if outputs.len() == batch.len() => {
+                let mut seen: Vec<*const Job> = Vec::new();
+                for (entry, out) in batch.into_iter().zip(outputs) {
+                    let key = Arc::as_ptr(&entry.job);
+                    let done = {
+                        let mut st = entry.job.state.lock().expect("job state lock");
+                        st.first_started.get_or_insert(started);
+                        if !seen.contains(&key) {
+                            st.inference += seconds;
+                            seen.push(key);
+                        }
+                        st.outputs[entry.patch] = Some(out);
+                        st.remaining -= 1;
+                        st.remaining == 0
+                    };
+                    if done {
+                        entry.job.finish(Ok(()));
+                    }
+                }
+            }
+            Ok(outputs) => {
+                let msg = format!(
+                    "the denoiser returned {} patches for {}",
+                    outputs.len(),
+                    batch.len()
+                );
+                for e in batch {
+                    e.job.finish(Err(EngineError::Executor(msg.clone())));
+                }
+            }
+            Err(err) => {
+                for e in batch {
+                    e.job.finish(Err(EngineError::Executor(err.to_string())));
+                }
+            }
+        }
+    }
+}

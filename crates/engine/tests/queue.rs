@@ -1,0 +1,203 @@
+//! The batching queue: shared batches across requests, admission by cost,
+//! cancelled and expired requests dropped, draining on close.
+
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use hybridpf_engine::metrics::EngineMetrics;
+use hybridpf_engine::{DenoiseError, Engine, EngineError, PatchConfig, PatchDenoiser, QueueConfig};
+use hybridpf_model::StepSchedule;
+
+/// Shrinks patches towards their seed, slowly, recording every batch size.
+struct Recorder {
+    delay: Duration,
+    batches: Arc<Mutex<Vec<usize>>>,
+    patches_run: Arc<AtomicUsize>,
+}
+
+impl PatchDenoiser for Recorder {
+    fn denoise(
+        &mut self,
+        patches: &[Vec<[f32; 3]>],
+        schedule: StepSchedule,
+    ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
+        std::thread::sleep(self.delay);
+        self.batches.lock().unwrap().push(patches.len());
+        self.patches_run.fetch_add(patches.len(), Ordering::SeqCst);
+        let f = 1.0 - 0.1 * schedule.alpha;
+        Ok(patches
+            .iter()
+            .map(|p| p.iter().map(|q| q.map(|v| v * f)).collect())
+            .collect())
+    }
+}
+
+fn cloud(n: usize, seed: usize) -> Arc<Vec<[f64; 3]>> {
+    Arc::new(
+        (0..n)
+            .map(|i| {
+                let t = (i + seed * 7919) as f64;
+                [t.sin(), (t * 0.37).cos(), (t * 0.11).sin() * 0.1]
+            })
+            .collect(),
+    )
+}
+
+struct Setup {
+    engine: Engine,
+    batches: Arc<Mutex<Vec<usize>>>,
+    patches_run: Arc<AtomicUsize>,
+}
+
+fn start(delay_ms: u64, capacity: usize, max_batch: usize) -> Setup {
+    let batches = Arc::new(Mutex::new(Vec::new()));
+    let patches_run = Arc::new(AtomicUsize::new(0));
+    let denoiser = Recorder {
+        delay: Duration::from_millis(delay_ms),
+        batches: batches.clone(),
+        patches_run: patches_run.clone(),
+    };
+    let config = QueueConfig {
+        max_batch_patches: max_batch,
+        max_wait: Duration::ZERO,
+        capacity_patches: capacity,
+        patch: PatchConfig {
+            patch_size: 50,
+            coverage: 2.0,
+        },
+    };
+    Setup {
+        engine: Engine::start(
+            Box::new(denoiser),
+            config,
+            Arc::new(EngineMetrics::default()),
+        ),
+        batches,
+        patches_run,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn concurrent_requests_share_batches_and_get_their_own_results() {
+    let s = start(30, 10_000, 64);
+    let schedule = StepSchedule {
+        alpha: 1.0,
+        iterations: 1,
+    };
+    let clouds: Vec<_> = (0..6).map(|i| cloud(500, i)).collect();
+    let tasks: Vec<_> = clouds
+        .iter()
+        .map(|c| {
+            let (e, c) = (s.engine.clone(), c.clone());
+            tokio::spawn(async move { e.filter(c, schedule, None).await })
+        })
+        .collect();
+    for (task, c) in tasks.into_iter().zip(&clouds) {
+        let (out, timings) = task.await.unwrap().unwrap();
+        assert_eq!(out.len(), c.len());
+        assert!(timings.total >= timings.inference);
+        // Each point moved towards its owner patch's seed by 10 %, never swapped with another request's.
+        let moved = out.iter().zip(c.iter()).filter(|(a, b)| a != b).count();
+        assert!(moved > c.len() / 2);
+    }
+    let batches = s.batches.lock().unwrap().clone();
+    let config = PatchConfig {
+        patch_size: 50,
+        coverage: 2.0,
+    };
+    let planned: Vec<usize> = clouds
+        .iter()
+        .map(|c| hybridpf_engine::PatchPlan::new(c, &config).patches.len())
+        .collect();
+    assert_eq!(batches.iter().sum::<usize>(), planned.iter().sum::<usize>());
+    let patches_per_request = *planned.iter().max().unwrap();
+    assert!(
+        batches.iter().any(|&b| b > patches_per_request),
+        "no batch mixed requests: {batches:?}"
+    );
+    assert!(
+        s.engine
+            .metrics
+            .render()
+            .contains("hybridpf_batch_size_patches_count")
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn admission_fails_fast_when_full_and_refuses_oversize_clouds() {
+    let s = start(200, 30, 8);
+    let schedule = StepSchedule::default();
+    let first = {
+        let e = s.engine.clone();
+        tokio::spawn(async move { e.filter(cloud(500, 1), schedule, None).await })
+    };
+    tokio::time::sleep(Duration::from_millis(100)).await;
+    let t = Instant::now();
+    let second = s.engine.filter(cloud(500, 2), schedule, None).await;
+    assert!(
+        matches!(second, Err(EngineError::QueueFull { needed, capacity: 30, .. }) if needed >= 20),
+        "{second:?}"
+    );
+    assert!(
+        t.elapsed() < Duration::from_millis(150),
+        "admission must not wait"
+    );
+    let huge = s.engine.filter(cloud(5000, 3), schedule, None).await;
+    assert!(
+        matches!(
+            huge,
+            Err(EngineError::TooLarge { needed, capacity: 30 }) if needed >= 200
+        ),
+        "{huge:?}"
+    );
+    assert!(first.await.unwrap().is_ok());
+    assert_eq!(s.engine.patches_in_flight(), 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_cancelled_request_frees_its_patches_and_is_not_computed() {
+    let s = start(100, 1000, 4);
+    let schedule = StepSchedule::default();
+    let e = s.engine.clone();
+    let task = tokio::spawn(async move { e.filter(cloud(1000, 1), schedule, None).await });
+    tokio::time::sleep(Duration::from_millis(150)).await;
+    task.abort();
+    let _ = task.await;
+    // Give the executor time to finish its current batch and see the queue is dead.
+    tokio::time::sleep(Duration::from_millis(400)).await;
+    assert_eq!(s.engine.patches_in_flight(), 0);
+    let run = s.patches_run.load(Ordering::SeqCst);
+    assert!(
+        run < 40,
+        "{run} of 40 patches computed after the client left"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn expired_requests_fail_with_deadline_exceeded() {
+    let s = start(100, 1000, 2);
+    let schedule = StepSchedule::default();
+    let deadline = Instant::now() + Duration::from_millis(150);
+    let r = s
+        .engine
+        .filter(cloud(1000, 1), schedule, Some(deadline))
+        .await;
+    assert_eq!(r.unwrap_err(), EngineError::DeadlineExceeded);
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    assert_eq!(s.engine.patches_in_flight(), 0);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn closing_stops_admission_and_drains_accepted_work() {
+    let s = start(50, 1000, 8);
+    let schedule = StepSchedule::default();
+    let e = s.engine.clone();
+    let accepted = tokio::spawn(async move { e.filter(cloud(500, 1), schedule, None).await });
+    tokio::time::sleep(Duration::from_millis(60)).await;
+    s.engine.close();
+    let late = s.engine.filter(cloud(500, 2), schedule, None).await;
+    assert_eq!(late.unwrap_err(), EngineError::ShuttingDown);
+    assert!(s.engine.drained(Duration::from_secs(10)).await);
+    assert_eq!(accepted.await.unwrap().unwrap().0.len(), 500);
+}

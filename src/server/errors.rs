@@ -1,0 +1,94 @@
+//! One error type for the service, mapped once to an HTTP status and a gRPC
+//! code (the table in docs/design.md), with an exhaustive match.
+
+use hybridpf_engine::EngineError;
+use hybridpf_pointcloud::ply::PlyError;
+use thiserror::Error;
+
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum ServiceError {
+    #[error("{0}")]
+    Malformed(String),
+    #[error("{0}")]
+    TooLarge(String),
+    #[error("{0}")]
+    UnsupportedFormat(String),
+    #[error("{0}")]
+    QueueFull(String),
+    #[error("{0}")]
+    Unavailable(String),
+    #[error("{0}")]
+    DeadlineExceeded(String),
+    #[error("internal error")]
+    Internal(String),
+}
+
+/// HTTP status, gRPC code, and the `error_type` string of the JSON body.
+pub struct Mapping {
+    pub http: u16,
+    pub grpc: tonic::Code,
+    pub error_type: &'static str,
+}
+
+impl ServiceError {
+    pub fn mapping(&self) -> Mapping {
+        use tonic::Code;
+        let (http, grpc, error_type) = match self {
+            ServiceError::Malformed(_) => (400, Code::InvalidArgument, "malformed_input"),
+            ServiceError::TooLarge(_) => (413, Code::OutOfRange, "too_large"),
+            ServiceError::UnsupportedFormat(_) => {
+                (415, Code::InvalidArgument, "unsupported_format")
+            }
+            ServiceError::QueueFull(_) => (429, Code::ResourceExhausted, "queue_full"),
+            ServiceError::Unavailable(_) => (503, Code::Unavailable, "unavailable"),
+            ServiceError::DeadlineExceeded(_) => (504, Code::DeadlineExceeded, "deadline_exceeded"),
+            ServiceError::Internal(_) => (500, Code::Internal, "internal"),
+        };
+        Mapping {
+            http,
+            grpc,
+            error_type,
+        }
+    }
+
+    /// The message a client sees: internal details stay in the server log.
+    pub fn public_message(&self) -> String {
+        self.to_string()
+    }
+}
+
+impl From<EngineError> for ServiceError {
+    fn from(e: EngineError) -> Self {
+        match e {
+            EngineError::QueueFull { .. } => ServiceError::QueueFull(e.to_string()),
+            EngineError::TooLarge { .. } => ServiceError::TooLarge(e.to_string()),
+            EngineError::DeadlineExceeded => ServiceError::DeadlineExceeded(e.to_string()),
+            EngineError::ShuttingDown => ServiceError::Unavailable(e.to_string()),
+            EngineError::Empty => ServiceError::Malformed(e.to_string()),
+            EngineError::Executor(msg) => ServiceError::Internal(msg),
+        }
+    }
+}
+
+impl From<PlyError> for ServiceError {
+    fn from(e: PlyError) -> Self {
+        match e {
+            PlyError::NotPly => {
+                ServiceError::UnsupportedFormat("the body is not a PLY file".into())
+            }
+            PlyError::TooLarge { .. }
+            | PlyError::HeaderTooLarge { .. }
+            | PlyError::TooManyPoints { .. } => ServiceError::TooLarge(e.to_string()),
+            PlyError::UnterminatedHeader { .. }
+            | PlyError::Header { .. }
+            | PlyError::DeclaredSizeExceedsBody { .. }
+            | PlyError::Truncated { .. }
+            | PlyError::Value { .. }
+            | PlyError::TrailingData { .. }
+            | PlyError::NoVertexElement
+            | PlyError::MissingPosition(_)
+            | PlyError::EmptyCloud
+            | PlyError::NonFinite { .. } => ServiceError::Malformed(e.to_string()),
+        }
+    }
+}

@@ -1,0 +1,374 @@
+//! gRPC (tonic): `hybridpf.v1.Denoiser` with unary, frame-streaming and
+//! chunked calls, standard health and reflection.
+
+use std::pin::Pin;
+use std::sync::Arc;
+
+use futures_util::{Stream, StreamExt};
+use hybridpf_engine::Timings;
+use tokio::net::TcpListener;
+use tokio_stream::wrappers::TcpListenerStream;
+use tonic::{Request, Response, Status, Streaming};
+use tracing::{Instrument, info, info_span};
+
+use super::errors::ServiceError;
+use super::state::{AppState, FilterOptions};
+
+pub mod pb {
+    tonic::include_proto!("hybridpf.v1");
+    pub const FILE_DESCRIPTOR_SET: &[u8] =
+        tonic::include_file_descriptor_set!("hybridpf_descriptor");
+}
+
+use pb::denoiser_server::{Denoiser, DenoiserServer};
+use pb::{CloudChunk, FilterRequest, FilterResponse, cloud_chunk};
+
+/// Bytes per chunk the server sends back on FilterChunked.
+pub const CHUNK_BYTES: usize = 1 << 20;
+
+impl From<ServiceError> for Status {
+    fn from(e: ServiceError) -> Self {
+        Status::new(e.mapping().grpc, e.public_message())
+    }
+}
+
+pub fn scalar_size(t: i32) -> Option<usize> {
+    use pb::ScalarType::*;
+    match pb::ScalarType::try_from(t).ok()? {
+        Int8 | Uint8 => Some(1),
+        Int16 | Uint16 => Some(2),
+        Int32 | Uint32 | Float32 => Some(4),
+        Float64 => Some(8),
+        Unspecified => None,
+    }
+}
+
+/// Positions of a message cloud, validated: byte count, finiteness, attribute sizes.
+fn decode_cloud(cloud: &pb::Cloud, max_points: usize) -> Result<Vec<[f64; 3]>, ServiceError> {
+    let n = cloud.num_points as usize;
+    if n > max_points {
+        return Err(ServiceError::TooLarge(format!(
+            "the cloud has {n} points, over the {max_points}-point limit"
+        )));
+    }
+    let width = if cloud.positions_f64 { 8 } else { 4 };
+    if cloud.positions.len() % (3 * width) != 0 {
+        return Err(ServiceError::Malformed(format!(
+            "positions hold {} bytes, not a multiple of {} (x, y, z as float{})",
+            cloud.positions.len(),
+            3 * width,
+            width * 8
+        )));
+    }
+    if cloud.positions.len() / (3 * width) != n {
+        return Err(ServiceError::Malformed(format!(
+            "num_points is {n} but positions hold {} points",
+            cloud.positions.len() / (3 * width)
+        )));
+    }
+    for a in &cloud.attributes {
+        let size = scalar_size(a.r#type).ok_or_else(|| {
+            ServiceError::Malformed(format!("attribute '{}' has no scalar type", a.name))
+        })?;
+        let want = n as u64 * a.components.max(1) as u64 * size as u64;
+        if a.data.len() as u64 != want {
+            return Err(ServiceError::Malformed(format!(
+                "attribute '{}' holds {} bytes, expected {want}",
+                a.name,
+                a.data.len()
+            )));
+        }
+    }
+    let points: Vec<[f64; 3]> = if cloud.positions_f64 {
+        cloud
+            .positions
+            .chunks_exact(24)
+            .map(|c| [0, 1, 2].map(|i| f64::from_le_bytes(c[i * 8..i * 8 + 8].try_into().unwrap())))
+            .collect()
+    } else {
+        cloud
+            .positions
+            .chunks_exact(12)
+            .map(|c| {
+                [0, 1, 2]
+                    .map(|i| f32::from_le_bytes(c[i * 4..i * 4 + 4].try_into().unwrap()) as f64)
+            })
+            .collect()
+    };
+    if let Some(i) = points.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
+        return Err(ServiceError::Malformed(format!(
+            "point {i} has a non-finite coordinate"
+        )));
+    }
+    Ok(points)
+}
+
+fn encode_positions(points: &[[f64; 3]], f64_out: bool) -> Vec<u8> {
+    let mut out = Vec::with_capacity(points.len() * if f64_out { 24 } else { 12 });
+    for p in points {
+        for c in p {
+            if f64_out {
+                out.extend_from_slice(&c.to_le_bytes());
+            } else {
+                out.extend_from_slice(&(*c as f32).to_le_bytes());
+            }
+        }
+    }
+    out
+}
+
+fn options(o: Option<&pb::FilterOptions>) -> FilterOptions {
+    FilterOptions {
+        alpha: o.and_then(|o| o.alpha).filter(|a| *a != 0.0),
+        iterations: o.and_then(|o| o.iterations),
+    }
+}
+
+fn timings(t: &Timings) -> pb::Timings {
+    pb::Timings {
+        queue_seconds: t.queue,
+        inference_seconds: t.inference,
+        total_seconds: t.total,
+    }
+}
+
+pub struct DenoiserService {
+    state: Arc<AppState>,
+    stream_window: usize,
+}
+
+impl DenoiserService {
+    async fn filter_one(
+        state: &AppState,
+        req: FilterRequest,
+    ) -> Result<FilterResponse, ServiceError> {
+        let cloud = req
+            .cloud
+            .ok_or_else(|| ServiceError::Malformed("the request has no cloud".into()))?;
+        let points = decode_cloud(&cloud, state.limits.max_points)?;
+        let (filtered, t) = state.filter(points, options(req.options.as_ref())).await?;
+        let out = pb::Cloud {
+            positions: encode_positions(&filtered, cloud.positions_f64).into(),
+            ..cloud
+        };
+        Ok(FilterResponse {
+            frame_id: req.frame_id,
+            cloud: Some(out),
+            timings: Some(timings(&t)),
+        })
+    }
+
+    fn record(state: &AppState, r: &Result<impl Sized, ServiceError>) {
+        let outcome = match r {
+            Ok(_) => "ok",
+            Err(e) => e.mapping().error_type,
+        };
+        state.engine.metrics.record_request("grpc", outcome);
+    }
+}
+
+type BoxStream<T> = Pin<Box<dyn Stream<Item = Result<T, Status>> + Send>>;
+
+#[tonic::async_trait]
+impl Denoiser for DenoiserService {
+    async fn filter(
+        &self,
+        request: Request<FilterRequest>,
+    ) -> Result<Response<FilterResponse>, Status> {
+        let span = info_span!("filter", protocol = "grpc", request_id = %super::new_request_id());
+        let state = self.state.clone();
+        async move {
+            let r = Self::filter_one(&state, request.into_inner()).await;
+            Self::record(&state, &r);
+            let resp = r?;
+            let t = resp.timings.unwrap_or_default();
+            let mut response = Response::new(resp);
+            for (k, v) in [
+                ("x-queue-time", t.queue_seconds),
+                ("x-inference-time", t.inference_seconds),
+                ("x-total-time", t.total_seconds),
+            ] {
+                if let Ok(v) = format!("{v:.6}").parse() {
+                    response.metadata_mut().insert(k, v);
+                }
+            }
+            info!("filtered");
+            Ok(response)
+        }
+        .instrument(span)
+        .await
+    }
+
+    type StreamFramesStream = BoxStream<FilterResponse>;
+
+    async fn stream_frames(
+        &self,
+        request: Request<Streaming<FilterRequest>>,
+    ) -> Result<Response<Self::StreamFramesStream>, Status> {
+        let state = self.state.clone();
+        let window = self.stream_window.max(1);
+        // `buffered` keeps at most `window` frames in flight and yields them in order.
+        let out = request
+            .into_inner()
+            .map(move |frame| {
+                let state = state.clone();
+                async move {
+                    let frame = frame?;
+                    let r = Self::filter_one(&state, frame).await;
+                    Self::record(&state, &r);
+                    r.map_err(Status::from)
+                }
+            })
+            .buffered(window);
+        Ok(Response::new(Box::pin(out)))
+    }
+
+    type FilterChunkedStream = BoxStream<CloudChunk>;
+
+    async fn filter_chunked(
+        &self,
+        request: Request<Streaming<CloudChunk>>,
+    ) -> Result<Response<Self::FilterChunkedStream>, Status> {
+        let state = self.state.clone();
+        let mut incoming = request.into_inner();
+        let header = match incoming.next().await {
+            Some(Ok(CloudChunk {
+                part: Some(cloud_chunk::Part::Header(h)),
+            })) => h,
+            Some(Ok(_)) => {
+                return Err(
+                    ServiceError::Malformed("the first chunk must be the header".into()).into(),
+                );
+            }
+            Some(Err(s)) => return Err(s),
+            None => return Err(ServiceError::Malformed("no chunks".into()).into()),
+        };
+        let mut cloud = header
+            .cloud
+            .clone()
+            .ok_or_else(|| Status::invalid_argument("the header has no cloud"))?;
+        let n = cloud.num_points as usize;
+        if n > state.limits.max_points {
+            return Err(ServiceError::TooLarge(format!(
+                "the cloud has {n} points, over the {}-point limit",
+                state.limits.max_points
+            ))
+            .into());
+        }
+        let width = if cloud.positions_f64 { 24 } else { 12 };
+        let mut sizes = vec![n as u64 * width];
+        for a in &cloud.attributes {
+            let size = scalar_size(a.r#type).ok_or_else(|| {
+                Status::invalid_argument(format!("attribute '{}' has no scalar type", a.name))
+            })?;
+            sizes.push(n as u64 * a.components.max(1) as u64 * size as u64);
+        }
+        let expected: u64 = sizes.iter().sum();
+        let mut data = Vec::with_capacity(expected.min(1 << 30) as usize);
+        while let Some(chunk) = incoming.next().await {
+            match chunk?.part {
+                Some(cloud_chunk::Part::Data(bytes)) => {
+                    if data.len() as u64 + bytes.len() as u64 > expected {
+                        return Err(ServiceError::Malformed(format!(
+                            "more data than the header declares ({expected} bytes)"
+                        ))
+                        .into());
+                    }
+                    data.extend_from_slice(&bytes);
+                }
+                _ => return Err(ServiceError::Malformed("a second header chunk".into()).into()),
+            }
+        }
+        if data.len() as u64 != expected {
+            return Err(ServiceError::Malformed(format!(
+                "got {} data bytes, the header declares {expected}",
+                data.len()
+            ))
+            .into());
+        }
+        let mut offset = sizes[0] as usize;
+        cloud.positions = data[..offset].to_vec().into();
+        for (a, size) in cloud.attributes.iter_mut().zip(&sizes[1..]) {
+            a.data = data[offset..offset + *size as usize].to_vec().into();
+            offset += *size as usize;
+        }
+        drop(data);
+        let request = FilterRequest {
+            frame_id: header.frame_id.clone(),
+            cloud: Some(cloud),
+            options: header.options,
+        };
+        let r = Self::filter_one(&state, request).await;
+        Self::record(&state, &r);
+        let resp = r?;
+        let mut cloud = resp.cloud.expect("filter_one returns a cloud");
+        let mut payload: Vec<u8> = cloud.positions.to_vec();
+        for a in &mut cloud.attributes {
+            payload.extend_from_slice(&a.data);
+            a.data = Default::default();
+        }
+        cloud.positions = Default::default();
+        let head = CloudChunk {
+            part: Some(cloud_chunk::Part::Header(pb::ChunkHeader {
+                frame_id: resp.frame_id,
+                cloud: Some(cloud),
+                options: header.options,
+                timings: resp.timings,
+            })),
+        };
+        let chunks: Vec<Result<CloudChunk, Status>> = std::iter::once(Ok(head))
+            .chain(payload.chunks(CHUNK_BYTES).map(|c| {
+                Ok(CloudChunk {
+                    part: Some(cloud_chunk::Part::Data(c.to_vec().into())),
+                })
+            }))
+            .collect();
+        Ok(Response::new(Box::pin(futures_util::stream::iter(chunks))))
+    }
+}
+
+/// Serves gRPC on `listener` until `shutdown` resolves.
+pub async fn serve(
+    listener: TcpListener,
+    state: Arc<AppState>,
+    max_message_bytes: usize,
+    stream_window: usize,
+    shutdown: impl std::future::Future<Output = ()> + Send + 'static,
+) -> Result<(), String> {
+    let (reporter, health) = tonic_health::server::health_reporter();
+    reporter
+        .set_serving::<DenoiserServer<DenoiserService>>()
+        .await;
+    let reflection = tonic_reflection::server::Builder::configure()
+        .register_encoded_file_descriptor_set(pb::FILE_DESCRIPTOR_SET)
+        .register_encoded_file_descriptor_set(tonic_health::pb::FILE_DESCRIPTOR_SET)
+        .build_v1()
+        .map_err(|e| e.to_string())?;
+    let service = DenoiserServer::new(DenoiserService {
+        state: state.clone(),
+        stream_window,
+    })
+    .max_decoding_message_size(max_message_bytes)
+    .max_encoding_message_size(max_message_bytes);
+    let watcher_state = state.clone();
+    let watcher_reporter = reporter.clone();
+    // Health follows readiness: NOT_SERVING once draining starts.
+    tokio::spawn(async move {
+        loop {
+            tokio::time::sleep(std::time::Duration::from_millis(50)).await;
+            if !watcher_state.is_ready() {
+                watcher_reporter
+                    .set_not_serving::<DenoiserServer<DenoiserService>>()
+                    .await;
+                break;
+            }
+        }
+    });
+    tonic::transport::Server::builder()
+        .add_service(health)
+        .add_service(reflection)
+        .add_service(service)
+        .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
+        .await
+        .map_err(|e| e.to_string())
+}

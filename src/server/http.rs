@@ -1,0 +1,249 @@
+//! HTTP (axum): POST /filter, /healthz, /readyz, /metrics, /v1/info.
+
+use std::sync::Arc;
+use std::time::Instant;
+
+use axum::Router;
+use axum::body::Body;
+use axum::extract::{DefaultBodyLimit, RawQuery, State};
+use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use axum::routing::{get, post};
+use http_body_util::BodyExt;
+use hybridpf_pointcloud::ply::{ReadLimits, read_ply, write_ply};
+use tracing::{Instrument, info, info_span, warn};
+
+use super::errors::ServiceError;
+use super::state::{AppState, FilterOptions};
+
+pub fn router(state: Arc<AppState>) -> Router {
+    Router::new()
+        .route("/filter", post(filter))
+        .route("/healthz", get(|| async { "ok" }))
+        .route("/readyz", get(readyz))
+        .route("/metrics", get(metrics))
+        .route("/v1/info", get(info_handler))
+        // Bodies are read in `read_body` under our own limit, chunk by chunk.
+        .layer(DefaultBodyLimit::disable())
+        .with_state(state)
+}
+
+fn error_response(err: &ServiceError, request_id: &str) -> Response {
+    let m = err.mapping();
+    let body = serde_json::json!({ "error": err.public_message(), "error_type": m.error_type });
+    let mut resp = (
+        StatusCode::from_u16(m.http).expect("valid status"),
+        axum::Json(body),
+    )
+        .into_response();
+    if m.http == 429 {
+        resp.headers_mut()
+            .insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
+    }
+    if let Ok(v) = HeaderValue::from_str(request_id) {
+        resp.headers_mut().insert("x-request-id", v);
+    }
+    resp
+}
+
+async fn readyz(State(state): State<Arc<AppState>>) -> Response {
+    if state.is_ready() {
+        "ready".into_response()
+    } else {
+        (StatusCode::SERVICE_UNAVAILABLE, "not ready").into_response()
+    }
+}
+
+async fn metrics(State(state): State<Arc<AppState>>) -> Response {
+    (
+        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
+        state.engine.metrics.render(),
+    )
+        .into_response()
+}
+
+async fn info_handler(State(state): State<Arc<AppState>>) -> Response {
+    let counts = state.meta.config.parameter_counts();
+    let q = state.engine.config();
+    axum::Json(serde_json::json!({
+        "architecture": state.meta.architecture,
+        "preset": state.meta.config.preset,
+        "parameters": counts.total,
+        "inference_parameters": counts.inference,
+        "placeholder": state.meta.placeholder,
+        "provenance": state.meta.provenance,
+        "backend": state.backend,
+        "limits": {
+            "max_body_bytes": state.limits.max_body_bytes,
+            "max_points": state.limits.max_points,
+            "request_timeout_seconds": state.limits.request_timeout.as_secs_f64(),
+            "queue_capacity_patches": q.capacity_patches,
+            "max_batch_patches": q.max_batch_patches,
+        },
+        "patching": { "patch_size": q.patch.patch_size, "coverage": q.patch.coverage },
+    }))
+    .into_response()
+}
+
+fn parse_query(query: Option<&str>) -> Result<FilterOptions, ServiceError> {
+    let mut options = FilterOptions::default();
+    for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
+        let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
+        match key {
+            "alpha" if value == "auto" => options.alpha = None,
+            "alpha" => {
+                let a: f32 = value.parse().map_err(|_| {
+                    ServiceError::Malformed(format!(
+                        "alpha '{value}' is neither 'auto' nor a number"
+                    ))
+                })?;
+                options.alpha = Some(a);
+            }
+            "iterations" => {
+                options.iterations = Some(value.parse().map_err(|_| {
+                    ServiceError::Malformed(format!("iterations '{value}' is not a count"))
+                })?);
+            }
+            "format" => {}
+            other => {
+                return Err(ServiceError::Malformed(format!(
+                    "unknown query parameter '{other}'"
+                )));
+            }
+        }
+    }
+    Ok(options)
+}
+
+/// Reads the body under `limit` bytes while it streams in: a larger body is
+/// refused as soon as it passes the limit, whatever Content-Length claimed.
+async fn read_body(body: Body, headers: &HeaderMap, limit: usize) -> Result<Vec<u8>, ServiceError> {
+    let too_large = || ServiceError::TooLarge(format!("the body is over the {limit}-byte limit"));
+    let declared = headers
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok());
+    if declared.is_some_and(|n| n > limit as u64) {
+        return Err(too_large());
+    }
+    let mut body = body;
+    let mut out = Vec::with_capacity(declared.unwrap_or(0).min(limit as u64) as usize);
+    while let Some(frame) = body.frame().await {
+        let frame =
+            frame.map_err(|e| ServiceError::Malformed(format!("reading the body failed: {e}")))?;
+        if let Ok(data) = frame.into_data() {
+            if out.len() + data.len() > limit {
+                return Err(too_large());
+            }
+            out.extend_from_slice(&data);
+        }
+    }
+    Ok(out)
+}
+
+fn check_content_type(headers: &HeaderMap) -> Result<(), ServiceError> {
+    let Some(ct) = headers.get(header::CONTENT_TYPE) else {
+        return Ok(());
+    };
+    let ct = ct
+        .to_str()
+        .unwrap_or("")
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
+    match ct.as_str() {
+        "" | "application/octet-stream" | "application/ply" | "text/plain" | "model/ply" => Ok(()),
+        other => Err(ServiceError::UnsupportedFormat(format!(
+            "content type '{other}' is not PLY (use application/octet-stream)"
+        ))),
+    }
+}
+
+async fn filter(
+    State(state): State<Arc<AppState>>,
+    RawQuery(query): RawQuery,
+    headers: HeaderMap,
+    body: Body,
+) -> Response {
+    let request_id = headers
+        .get("x-request-id")
+        .and_then(|v| v.to_str().ok())
+        .map(str::to_string)
+        .unwrap_or_else(super::new_request_id);
+    let span = info_span!("filter", protocol = "http", request_id = %request_id);
+    async move {
+        let started = Instant::now();
+        match handle_filter(&state, query.as_deref(), &headers, body).await {
+            Ok((bytes, points, t)) => {
+                state.engine.metrics.record_request("http", "ok");
+                info!(
+                    points,
+                    seconds = started.elapsed().as_secs_f64(),
+                    "filtered"
+                );
+                let mut resp = Response::new(Body::from(bytes));
+                let h = resp.headers_mut();
+                h.insert(
+                    header::CONTENT_TYPE,
+                    HeaderValue::from_static("application/octet-stream"),
+                );
+                for (name, value) in [
+                    ("x-queue-time", format!("{:.6}", t.queue)),
+                    ("x-inference-time", format!("{:.6}", t.inference)),
+                    (
+                        "x-total-time",
+                        format!("{:.6}", started.elapsed().as_secs_f64()),
+                    ),
+                    ("x-point-count", points.to_string()),
+                    ("x-request-id", request_id.clone()),
+                ] {
+                    if let Ok(v) = HeaderValue::from_str(&value) {
+                        h.insert(name, v);
+                    }
+                }
+                resp
+            }
+            Err(err) => {
+                let m = err.mapping();
+                state.engine.metrics.record_request("http", m.error_type);
+                if let ServiceError::Internal(detail) = &err {
+                    warn!(%detail, "internal error");
+                } else {
+                    info!(status = m.http, error = %err, "refused");
+                }
+                error_response(&err, &request_id)
+            }
+        }
+    }
+    .instrument(span)
+    .await
+}
+
+async fn handle_filter(
+    state: &Arc<AppState>,
+    query: Option<&str>,
+    headers: &HeaderMap,
+    body: Body,
+) -> Result<(Vec<u8>, usize, hybridpf_engine::Timings), ServiceError> {
+    check_content_type(headers)?;
+    let options = parse_query(query)?;
+    let bytes = read_body(body, headers, state.limits.max_body_bytes).await?;
+    let limits = ReadLimits {
+        max_bytes: state.limits.max_body_bytes,
+        max_header_bytes: state.limits.max_header_bytes,
+        max_points: state.limits.max_points,
+    };
+    let mut cloud = tokio::task::spawn_blocking(move || read_ply(&bytes, &limits))
+        .await
+        .map_err(|e| ServiceError::Internal(e.to_string()))??;
+    let points = cloud.len();
+    let positions = std::mem::take(&mut cloud.positions);
+    let (filtered, timings) = state.filter(positions, options).await?;
+    cloud.positions = filtered;
+    let encoded = tokio::task::spawn_blocking(move || write_ply(&cloud, None))
+        .await
+        .map_err(|e| ServiceError::Internal(e.to_string()))?;
+    Ok((encoded, points, timings))
+}

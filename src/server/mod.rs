@@ -1,0 +1,233 @@
+//! `hybridpf serve`: HTTP and gRPC over one batched executor.
+
+pub mod errors;
+pub mod grpc;
+pub mod http;
+pub mod state;
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Duration;
+
+use clap::Args;
+use hybridpf_engine::metrics::EngineMetrics;
+use hybridpf_engine::{Engine, ModelDenoiser, PatchConfig, QueueConfig};
+use hybridpf_model::StepSchedule;
+use tokio::net::TcpListener;
+use tracing::info;
+
+use crate::commands::filter::Backend;
+use crate::files::CliError;
+use state::{AppState, Limits};
+
+#[derive(Args, Debug, Clone, serde::Serialize)]
+pub struct ServeArgs {
+    /// HTTP listen address.
+    #[arg(long, env = "HYBRIDPF_HTTP", default_value = "127.0.0.1:8080")]
+    pub http: SocketAddr,
+    /// gRPC listen address.
+    #[arg(long, env = "HYBRIDPF_GRPC", default_value = "127.0.0.1:50051")]
+    pub grpc: SocketAddr,
+    /// Compute backend of the executor.
+    #[arg(long, env = "HYBRIDPF_BACKEND", value_enum, default_value_t = Backend::Cpu)]
+    #[serde(skip)]
+    pub backend: Backend,
+    /// Model record (`.bpk` with its `.json` beside it) instead of the embedded default.
+    #[arg(long, env = "HYBRIDPF_MODEL")]
+    pub model: Option<PathBuf>,
+    /// Most patches in one executor batch.
+    #[arg(long, env = "HYBRIDPF_MAX_BATCH_PATCHES", default_value_t = 16)]
+    pub max_batch_patches: usize,
+    /// Longest wait to fill a batch, in milliseconds (0 on the CPU; a few ms help a GPU).
+    #[arg(long, env = "HYBRIDPF_MAX_WAIT_MS", default_value_t = 0)]
+    pub max_wait_ms: u64,
+    /// Patches admitted at once over all requests; beyond it requests get 429 / RESOURCE_EXHAUSTED.
+    #[arg(long, env = "HYBRIDPF_QUEUE_CAPACITY_PATCHES", default_value_t = 4096)]
+    pub queue_capacity_patches: usize,
+    /// Points per patch.
+    #[arg(long, env = "HYBRIDPF_PATCH_SIZE", default_value_t = 1000)]
+    pub patch_size: usize,
+    /// Average number of patches covering each point.
+    #[arg(long, env = "HYBRIDPF_COVERAGE", default_value_t = 6.0)]
+    pub coverage: f64,
+    /// Largest request body (HTTP) or message (gRPC), bytes.
+    #[arg(long, env = "HYBRIDPF_MAX_BODY_BYTES", default_value_t = 256 << 20)]
+    pub max_body_bytes: usize,
+    /// Largest cloud, points.
+    #[arg(long, env = "HYBRIDPF_MAX_POINTS", default_value_t = 5_000_000)]
+    pub max_points: usize,
+    /// Largest PLY header, bytes.
+    #[arg(long, env = "HYBRIDPF_MAX_HEADER_BYTES", default_value_t = 64 << 10)]
+    pub max_header_bytes: usize,
+    /// Per-request deadline, seconds (504 / DEADLINE_EXCEEDED after it).
+    #[arg(long, env = "HYBRIDPF_REQUEST_TIMEOUT_S", default_value_t = 600.0)]
+    pub request_timeout_s: f64,
+    /// Frames in flight per StreamFrames stream.
+    #[arg(long, env = "HYBRIDPF_STREAM_WINDOW", default_value_t = 4)]
+    pub stream_window: usize,
+    /// Longest drain on SIGTERM before exiting, seconds.
+    #[arg(long, env = "HYBRIDPF_DRAIN_TIMEOUT_S", default_value_t = 30.0)]
+    pub drain_timeout_s: f64,
+}
+
+static REQUEST_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+/// A process-unique request id.
+pub fn new_request_id() -> String {
+    format!(
+        "{:x}-{}",
+        std::process::id(),
+        REQUEST_COUNTER.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+pub fn run(args: ServeArgs) -> Result<(), CliError> {
+    let _ = tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()),
+        )
+        .try_init();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .build()
+        .map_err(|e| CliError::Pipeline(format!("cannot start the runtime: {e}")))?;
+    runtime.block_on(serve(args))
+}
+
+async fn serve(args: ServeArgs) -> Result<(), CliError> {
+    if args.patch_size == 0
+        || !(args.coverage.is_finite() && args.coverage > 0.0)
+        || args.max_batch_patches == 0
+    {
+        return Err(CliError::Usage(
+            "--patch-size, --coverage and --max-batch-patches must be positive".into(),
+        ));
+    }
+    info!(config = %serde_json::to_string(&args).unwrap_or_default(), backend = args.backend.as_str(), "hybridpf serve");
+    let device = args
+        .backend
+        .kind()
+        .device()
+        .map_err(|e| CliError::Usage(e.to_string()))?;
+    let (model, meta) = crate::models::load(args.model.as_deref(), &device)?;
+    if meta.placeholder {
+        tracing::warn!("the model is a placeholder, not a trained denoiser");
+    }
+    let metrics = Arc::new(EngineMetrics::default());
+    let queue = QueueConfig {
+        max_batch_patches: args.max_batch_patches,
+        max_wait: Duration::from_millis(args.max_wait_ms),
+        capacity_patches: args.queue_capacity_patches,
+        patch: PatchConfig {
+            patch_size: args.patch_size,
+            coverage: args.coverage,
+        },
+    };
+    let engine = Engine::start(Box::new(ModelDenoiser::new(model, device)), queue, metrics);
+    let limits = Limits {
+        max_body_bytes: args.max_body_bytes,
+        max_points: args.max_points,
+        max_header_bytes: args.max_header_bytes,
+        request_timeout: Duration::from_secs_f64(args.request_timeout_s.max(0.001)),
+    };
+    let state = AppState::new(engine.clone(), meta, args.backend.as_str(), limits);
+
+    let http_listener = TcpListener::bind(args.http)
+        .await
+        .map_err(|e| CliError::Pipeline(format!("cannot listen on {}: {e}", args.http)))?;
+    let grpc_listener = TcpListener::bind(args.grpc)
+        .await
+        .map_err(|e| CliError::Pipeline(format!("cannot listen on {}: {e}", args.grpc)))?;
+    // Printed (not only logged) so tests and scripts can find ephemeral ports.
+    println!(
+        "listening http={} grpc={}",
+        http_listener
+            .local_addr()
+            .map_err(|e| CliError::Pipeline(e.to_string()))?,
+        grpc_listener
+            .local_addr()
+            .map_err(|e| CliError::Pipeline(e.to_string()))?
+    );
+
+    // Warm up: one patch through the executor before reporting ready.
+    let warm: Vec<[f64; 3]> = (0..(args.patch_size.max(64)))
+        .map(|i| {
+            let t = i as f64 * 0.618;
+            [t.sin(), t.cos(), (t * 0.1).sin()]
+        })
+        .collect();
+    engine
+        .filter(
+            Arc::new(warm),
+            StepSchedule {
+                alpha: 0.8,
+                iterations: 1,
+            },
+            None,
+        )
+        .await
+        .map_err(|e| CliError::Pipeline(format!("warm-up failed: {e}")))?;
+    state.set_ready();
+    info!("ready");
+
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let http_state = state.clone();
+    let mut http_stop = stop_rx.clone();
+    let http =
+        axum::serve(http_listener, http::router(http_state)).with_graceful_shutdown(async move {
+            let _ = http_stop.wait_for(|s| *s).await;
+        });
+    let mut grpc_stop = stop_rx.clone();
+    let grpc = grpc::serve(
+        grpc_listener,
+        state.clone(),
+        args.max_body_bytes,
+        args.stream_window,
+        async move {
+            let _ = grpc_stop.wait_for(|s| *s).await;
+        },
+    );
+    let http_task = tokio::spawn(async move { http.await });
+    let grpc_task = tokio::spawn(grpc);
+
+    shutdown_signal().await;
+    info!("shutting down: not ready, admitting nothing new, draining");
+    state.start_draining();
+    let drained = engine
+        .drained(Duration::from_secs_f64(args.drain_timeout_s))
+        .await;
+    info!(drained, "drain finished");
+    let _ = stop_tx.send(true);
+    let bound = Duration::from_secs_f64(args.drain_timeout_s);
+    let _ = tokio::time::timeout(bound, async {
+        let _ = http_task.await;
+        let _ = grpc_task.await;
+    })
+    .await;
+    info!("stopped");
+    Ok(())
+}
+
+async fn shutdown_signal() {
+    let ctrl_c = async {
+        let _ = tokio::signal::ctrl_c().await;
+    };
+    #[cfg(unix)]
+    let terminate = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(_) => std::future::pending::<()>().await,
+        }
+    };
+    #[cfg(not(unix))]
+    let terminate = std::future::pending::<()>();
+    tokio::select! {
+        _ = ctrl_c => {},
+        _ = terminate => {},
+    }
+}

@@ -1,0 +1,134 @@
+//! What every request handler shares, and the one filter path both protocols call.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use hybridpf_engine::{Engine, Timings};
+use hybridpf_model::{ModelMeta, StepSchedule};
+use hybridpf_pointcloud::noise_level::estimate_noise_level;
+
+use super::errors::ServiceError;
+
+/// Request options common to HTTP and gRPC.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FilterOptions {
+    /// `None`: estimate the noise and choose α from it.
+    pub alpha: Option<f32>,
+    pub iterations: Option<u32>,
+}
+
+pub const MAX_ITERATIONS: u32 = 32;
+
+#[derive(Clone, Copy, Debug)]
+pub struct Limits {
+    pub max_body_bytes: usize,
+    pub max_points: usize,
+    pub max_header_bytes: usize,
+    pub request_timeout: Duration,
+}
+
+pub struct AppState {
+    pub engine: Engine,
+    pub meta: ModelMeta,
+    pub backend: &'static str,
+    pub limits: Limits,
+    ready: AtomicBool,
+    draining: AtomicBool,
+}
+
+impl AppState {
+    pub fn new(
+        engine: Engine,
+        meta: ModelMeta,
+        backend: &'static str,
+        limits: Limits,
+    ) -> Arc<Self> {
+        Arc::new(Self {
+            engine,
+            meta,
+            backend,
+            limits,
+            ready: AtomicBool::new(false),
+            draining: AtomicBool::new(false),
+        })
+    }
+
+    pub fn is_ready(&self) -> bool {
+        self.ready.load(Ordering::SeqCst) && !self.draining.load(Ordering::SeqCst)
+    }
+
+    pub fn set_ready(&self) {
+        self.ready.store(true, Ordering::SeqCst);
+    }
+
+    /// Not ready from now on, and the engine admits nothing new.
+    pub fn start_draining(&self) {
+        self.draining.store(true, Ordering::SeqCst);
+        self.engine.close();
+    }
+
+    /// Filters positions: the schedule from the options (or the noise
+    /// estimate), then the engine with the configured deadline.
+    pub async fn filter(
+        &self,
+        points: Vec<[f64; 3]>,
+        options: FilterOptions,
+    ) -> Result<(Vec<[f64; 3]>, Timings), ServiceError> {
+        if self.draining.load(Ordering::SeqCst) {
+            return Err(ServiceError::Unavailable(
+                "the server is shutting down".into(),
+            ));
+        }
+        if points.len() > self.limits.max_points {
+            return Err(ServiceError::TooLarge(format!(
+                "the cloud has {} points, over the {}-point limit",
+                points.len(),
+                self.limits.max_points
+            )));
+        }
+        if let Some(i) = points.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
+            return Err(ServiceError::Malformed(format!(
+                "point {i} has a non-finite coordinate"
+            )));
+        }
+        if points.is_empty() {
+            return Err(ServiceError::Malformed("the cloud is empty".into()));
+        }
+        let deadline = Instant::now() + self.limits.request_timeout;
+        let iterations = match options.iterations {
+            Some(n) if n > MAX_ITERATIONS => {
+                return Err(ServiceError::Malformed(format!(
+                    "iterations must be at most {MAX_ITERATIONS}"
+                )));
+            }
+            Some(n) => n as usize,
+            None => StepSchedule::default().iterations,
+        };
+        let points = Arc::new(points);
+        let schedule = match options.alpha {
+            Some(alpha) if !(alpha.is_finite() && alpha > 0.0) => {
+                return Err(ServiceError::Malformed(
+                    "alpha must be a positive number or 'auto'".into(),
+                ));
+            }
+            Some(alpha) => StepSchedule { alpha, iterations },
+            None => {
+                let p = points.clone();
+                let sigma = tokio::task::spawn_blocking(move || estimate_noise_level(&p))
+                    .await
+                    .map_err(|e| ServiceError::Internal(e.to_string()))?
+                    .unwrap_or(0.0);
+                StepSchedule {
+                    iterations,
+                    ..StepSchedule::for_noise(sigma, points.len())
+                }
+            }
+        };
+        if iterations == 0 {
+            let t = Timings::default();
+            return Ok((Arc::try_unwrap(points).unwrap_or_else(|a| (*a).clone()), t));
+        }
+        Ok(self.engine.filter(points, schedule, Some(deadline)).await?)
+    }
+}
