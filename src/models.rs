@@ -26,6 +26,19 @@ pub fn load(path: Option<&Path>, device: &Device) -> Result<(HybridPf, ModelMeta
     .map_err(|e| CliError::Pipeline(e.to_string()))
 }
 
+/// The device of `backend` and the model from `path` (or the embedded one) on it.
+pub fn load_on(
+    backend: crate::commands::filter::Backend,
+    path: Option<&Path>,
+) -> Result<(HybridPf, ModelMeta, Device), CliError> {
+    let device = backend
+        .kind()
+        .device()
+        .map_err(|e| CliError::Usage(e.to_string()))?;
+    let (model, meta) = load(path, &device)?;
+    Ok((model, meta, device))
+}
+
 /// The embedded description alone (no weights loaded).
 pub fn embedded_meta() -> ModelMeta {
     serde_json::from_str(DEFAULT_META).expect("the embedded model description is valid JSON")

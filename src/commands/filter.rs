@@ -142,12 +142,7 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
             },
         )
     } else {
-        let device = args
-            .backend
-            .kind()
-            .device()
-            .map_err(|e| CliError::Usage(e.to_string()))?;
-        let (model, meta) = crate::models::load(args.model.as_deref(), &device)?;
+        let (model, meta, device) = crate::models::load_on(args.backend, args.model.as_deref())?;
         if meta.placeholder {
             eprintln!(
                 "warning: the model is a placeholder, not a trained denoiser ({})",

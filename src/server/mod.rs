@@ -107,12 +107,7 @@ async fn serve(args: ServeArgs) -> Result<(), CliError> {
         ));
     }
     info!(config = %serde_json::to_string(&args).unwrap_or_default(), backend = args.backend.as_str(), "hybridpf serve");
-    let device = args
-        .backend
-        .kind()
-        .device()
-        .map_err(|e| CliError::Usage(e.to_string()))?;
-    let (model, meta) = crate::models::load(args.model.as_deref(), &device)?;
+    let (model, meta, device) = crate::models::load_on(args.backend, args.model.as_deref())?;
     if meta.placeholder {
         tracing::warn!("the model is a placeholder, not a trained denoiser");
     }

@@ -1,6 +1,8 @@
 //! HybridPF (model-spec §2): LongModule (E_L + D_L) and ShortModule (E_S + D_S).
 //!
-//!     h_L = E_L(x);  v = D_L(h_L) (training only);  s = D_S(E_S([x ‖ h_L]))
+//! ```text
+//! h_L = E_L(x);  v = D_L(h_L) (training only);  s = D_S(E_S([x ‖ h_L]))
+//! ```
 //!
 //! E_S's first graph is E_L's first graph (both on xyz), so it is built once.
 
