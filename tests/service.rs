@@ -684,3 +684,61 @@ fn sigterm_drains_accepted_requests_then_exits() {
         std::thread::sleep(Duration::from_millis(50));
     }
 }
+
+#[test]
+fn a_client_that_disconnects_frees_its_queued_patches() {
+    use std::io::Write;
+    let s = start(&["--max-batch-patches", "1", "--queue-capacity-patches", "12"]);
+    let cloud = std::fs::read(fixtures().join("open3d_double_normals_colors.ply")).unwrap(); // 300 points, ≥ 9 patches
+    let addr = s.http.strip_prefix("http://").unwrap().to_string();
+    let mut socket = std::net::TcpStream::connect(&addr).unwrap();
+    write!(
+        socket,
+        "POST /filter?alpha=0.5&iterations=8 HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/octet-stream\r\nContent-Length: {}\r\n\r\n",
+        cloud.len()
+    )
+    .unwrap();
+    socket.write_all(&cloud).unwrap();
+    std::thread::sleep(Duration::from_millis(300));
+    drop(socket); // the client goes away with its patches still queued
+    let rt = reqwest::rt();
+    let metric = |name: &str| -> f64 {
+        let text = rt.block_on(async {
+            reqwest::Client::new()
+                .get(format!("{}/metrics", s.http))
+                .send()
+                .await
+                .unwrap()
+                .text()
+                .await
+                .unwrap()
+        });
+        text.lines()
+            .find(|l| l.starts_with(name))
+            .and_then(|l| l.split_whitespace().last())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(f64::NAN)
+    };
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while metric("hybridpf_queue_depth_patches") != 0.0 {
+        assert!(
+            Instant::now() < deadline,
+            "queued patches were never dropped"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(500));
+    // The warm-up ran one batch; far fewer than the request's patches ran after it.
+    let batches = metric("hybridpf_batch_size_patches_count");
+    assert!(
+        batches < 8.0,
+        "{batches} batches ran for a client that left"
+    );
+    // And the capacity is free again: a request needing most of it is admitted.
+    let (status, _, _) = rt.block_on(post(
+        &format!("{}/filter?alpha=0.5&iterations=1", s.http),
+        cloud,
+        "application/octet-stream",
+    ));
+    assert_eq!(status, 200);
+}

@@ -275,6 +275,7 @@ async fn queue_task(
     loop {
         if let Some((_, since)) = &waiting {
             drop_dead(&mut pending);
+            metrics.queue_depth_patches.set(pending.len() as f64);
             let full = pending.len() >= config.max_batch_patches;
             if !pending.is_empty() && (full || since.elapsed() >= config.max_wait) {
                 let (tx, _) = waiting.take().expect("checked above");
