@@ -1,33 +1,16 @@
 //! Patching and stitching cost: wall time and peak heap at 50K and 1M points.
 //! `cargo bench -p hybridpf-engine --bench patching`
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use hybridpf_engine::{PatchConfig, PatchPlan};
+use hybridpf_pointcloud::alloc_stats::{CountingAllocator, peak_during};
 use hybridpf_pointcloud::fps::{farthest_point_sampling, farthest_point_sampling_brute_force};
 use hybridpf_pointcloud::neighbours::KdIndex;
 use rand::{Rng, SeedableRng};
 
-struct Counting;
-static CURRENT: AtomicUsize = AtomicUsize::new(0);
-static PEAK: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let now = CURRENT.fetch_add(layout.size(), Ordering::Relaxed) + layout.size();
-        PEAK.fetch_max(now, Ordering::Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        CURRENT.fetch_sub(layout.size(), Ordering::Relaxed);
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
-
 #[global_allocator]
-static ALLOC: Counting = Counting;
+static ALLOC: CountingAllocator = CountingAllocator;
 
 /// Points on a torus surface (R = 1, r = 0.3) with 1 % jitter: a closed surface like a scan.
 fn torus(n: usize, seed: u64) -> Vec<[f64; 3]> {
@@ -49,12 +32,9 @@ fn torus(n: usize, seed: u64) -> Vec<[f64; 3]> {
 }
 
 fn measure<T>(label: &str, f: impl FnOnce() -> T) -> T {
-    let base = CURRENT.load(Ordering::Relaxed);
-    PEAK.store(base, Ordering::Relaxed);
     let t = Instant::now();
-    let out = f();
+    let (out, peak) = peak_during(f);
     let secs = t.elapsed().as_secs_f64();
-    let peak = PEAK.load(Ordering::Relaxed) - base;
     println!(
         "{label:<44} {secs:>8.3} s   peak heap {:>8.1} MiB",
         peak as f64 / (1 << 20) as f64

@@ -3,32 +3,15 @@
 //! `cargo bench -p hybridpf-model --bench forward [-- PRESET ...]`
 //! A default filter run takes 4 such steps per patch.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use hybridpf_model::HybridPfConfig;
-
-struct Counting;
-static CURRENT: AtomicUsize = AtomicUsize::new(0);
-static PEAK: AtomicUsize = AtomicUsize::new(0);
-
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        let now = CURRENT.fetch_add(layout.size(), Ordering::Relaxed) + layout.size();
-        PEAK.fetch_max(now, Ordering::Relaxed);
-        unsafe { System.alloc(layout) }
-    }
-    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        CURRENT.fetch_sub(layout.size(), Ordering::Relaxed);
-        unsafe { System.dealloc(ptr, layout) }
-    }
-}
+use hybridpf_pointcloud::alloc_stats::{CountingAllocator, peak_during};
 
 #[global_allocator]
-static ALLOC: Counting = Counting;
+static ALLOC: CountingAllocator = CountingAllocator;
 
 fn main() {
     let args: Vec<String> = std::env::args()
@@ -59,13 +42,11 @@ fn main() {
             let mut times = Vec::new();
             let mut peak = 0usize;
             for _ in 0..runs {
-                let base = CURRENT.load(Ordering::Relaxed);
-                PEAK.store(base, Ordering::Relaxed);
                 let t = Instant::now();
-                let s = model.score(x.clone());
-                let _ = s.into_data(); // forces the computation
+                // `into_data` forces the computation.
+                let (_, grew) = peak_during(|| model.score(x.clone()).into_data());
                 times.push(t.elapsed().as_secs_f64());
-                peak = peak.max(PEAK.load(Ordering::Relaxed) - base);
+                peak = peak.max(grew);
             }
             times.sort_by(f64::total_cmp);
             let median = times[times.len() / 2];

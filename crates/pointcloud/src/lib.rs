@@ -2,6 +2,8 @@
 //! queries, farthest-point sampling, meshes and surface sampling, noise models
 //! and the field's evaluation metrics. No network, no protocol.
 
+#[doc(hidden)]
+pub mod alloc_stats;
 pub mod cloud;
 pub mod ply;
 
