@@ -614,6 +614,31 @@ async fn bad_grpc_input_gets_its_exact_code() {
         ),
         "{over:?}"
     );
+    // A chunked header that declares absurd attribute sizes is refused before any data is taken.
+    let header = pb::Cloud {
+        num_points: 500,
+        positions: vec![],
+        positions_f64: false,
+        attributes: vec![pb::Attribute {
+            name: "huge".into(),
+            r#type: pb::ScalarType::Float64 as i32,
+            components: 1 << 30,
+            data: vec![],
+        }],
+    };
+    let chunks = vec![pb::CloudChunk {
+        part: Some(pb::cloud_chunk::Part::Header(pb::ChunkHeader {
+            frame_id: "x".into(),
+            cloud: Some(header),
+            options: None,
+            timings: None,
+        })),
+    }];
+    let refused = client
+        .filter_chunked(tokio_stream::iter(chunks))
+        .await
+        .unwrap_err();
+    assert_eq!(refused.code(), tonic::Code::OutOfRange, "{refused:?}");
     // Standard health.
     let channel = tonic::transport::Channel::from_shared(s.grpc.clone())
         .unwrap()

@@ -26,6 +26,9 @@ use pb::{CloudChunk, FilterRequest, FilterResponse, cloud_chunk};
 /// Bytes per chunk the server sends back on FilterChunked.
 pub const CHUNK_BYTES: usize = 1 << 20;
 
+/// Largest declared size of one point on FilterChunked (positions and attributes).
+pub const MAX_BYTES_PER_POINT: u64 = 1024;
+
 impl From<ServiceError> for Status {
     fn from(e: ServiceError) -> Self {
         Status::new(e.mapping().grpc, e.public_message())
@@ -264,7 +267,15 @@ impl Denoiser for DenoiserService {
             sizes.push(n as u64 * a.components.max(1) as u64 * size as u64);
         }
         let expected: u64 = sizes.iter().sum();
-        let mut data = Vec::with_capacity(expected.min(1 << 30) as usize);
+        // Attribute channels are bounded too: at most MAX_BYTES_PER_POINT per point in all.
+        if expected > n as u64 * MAX_BYTES_PER_POINT {
+            return Err(ServiceError::TooLarge(format!(
+                "the header declares {expected} bytes for {n} points, over {MAX_BYTES_PER_POINT} bytes a point"
+            ))
+            .into());
+        }
+        // Grows with the data actually received, from a modest start.
+        let mut data = Vec::with_capacity(expected.min(16 << 20) as usize);
         while let Some(chunk) = incoming.next().await {
             match chunk?.part {
                 Some(cloud_chunk::Part::Data(bytes)) => {
