@@ -317,6 +317,16 @@ impl UnitSphere {
     }
 }
 
+/// Squared distance from `p` to the axis-aligned box [lo, hi] (0 inside).
+pub fn box_dist2(p: &[f64; 3], lo: &[f64; 3], hi: &[f64; 3]) -> f64 {
+    let mut d = 0.0;
+    for a in 0..3 {
+        let e = (lo[a] - p[a]).max(0.0).max(p[a] - hi[a]);
+        d += e * e;
+    }
+    d
+}
+
 #[inline]
 pub fn dist2(a: &[f64; 3], b: &[f64; 3]) -> f64 {
     let d = [a[0] - b[0], a[1] - b[1], a[2] - b[2]];

@@ -14,7 +14,7 @@
 //! than six billion. Memory: one reordered copy of the points and O(N/32)
 //! nodes.
 
-use crate::cloud::{bounds, dist2};
+use crate::cloud::{bounds, box_dist2, dist2};
 
 const LEAF: usize = 32;
 
@@ -140,15 +140,6 @@ fn spread(v: u64) -> u64 {
     x = (x | x << 8) & 0x100f00f00f00f00f;
     x = (x | x << 4) & 0x10c30c30c30c30c3;
     (x | x << 2) & 0x1249249249249249
-}
-
-fn box_dist2(p: &[f64; 3], lo: &[f64; 3], hi: &[f64; 3]) -> f64 {
-    let mut d = 0.0;
-    for a in 0..3 {
-        let e = (lo[a] - p[a]).max(0.0).max(p[a] - hi[a]);
-        d += e * e;
-    }
-    d
 }
 
 /// Picks `count` seeds (at most `points.len()`), starting at `start`.

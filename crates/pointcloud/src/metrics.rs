@@ -247,7 +247,7 @@ impl Bvh {
     fn nearest_dist2(&self, p: &[f64; 3], triangles: &[[[f64; 3]; 3]]) -> f64 {
         let mut best = f64::INFINITY;
         let mut stack: Vec<(u32, f64)> = Vec::with_capacity(64);
-        stack.push((0, box_dist2(p, &self.nodes[0])));
+        stack.push((0, node_dist2(p, &self.nodes[0])));
         while let Some((ni, d)) = stack.pop() {
             if d >= best {
                 continue;
@@ -260,8 +260,8 @@ impl Bvh {
             } else {
                 let (l, r) = (node.start, node.start + 1);
                 let (dl, dr) = (
-                    box_dist2(p, &self.nodes[l as usize]),
-                    box_dist2(p, &self.nodes[r as usize]),
+                    node_dist2(p, &self.nodes[l as usize]),
+                    node_dist2(p, &self.nodes[r as usize]),
                 );
                 // Push the farther child first so the nearer one is explored first.
                 if dl < dr {
@@ -291,13 +291,8 @@ fn bounds_of(ids: &[u32], triangles: &[[[f64; 3]; 3]]) -> ([f64; 3], [f64; 3]) {
     (lo, hi)
 }
 
-fn box_dist2(p: &[f64; 3], node: &BvhNode) -> f64 {
-    let mut d = 0.0;
-    for a in 0..3 {
-        let e = (node.lo[a] - p[a]).max(0.0).max(p[a] - node.hi[a]);
-        d += e * e;
-    }
-    d
+fn node_dist2(p: &[f64; 3], node: &BvhNode) -> f64 {
+    crate::cloud::box_dist2(p, &node.lo, &node.hi)
 }
 
 #[cfg(test)]

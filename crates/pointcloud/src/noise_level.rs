@@ -15,6 +15,7 @@
 //! from 0.5 % to 3 % at 10K and 50K points.
 
 use crate::cloud::UnitSphere;
+use crate::mesh::{cross, dot};
 use crate::neighbours::{KdIndex, Neighbour};
 use rayon::prelude::*;
 
@@ -124,18 +125,6 @@ fn quadric_residual_variance(points: &[[f64; 3]], nbrs: &[Neighbour]) -> f64 {
         })
         .sum();
     rss / (m - 6) as f64
-}
-
-fn dot(a: &[f64; 3], b: &[f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: &[f64; 3], b: &[f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
 }
 
 fn normalised(v: [f64; 3]) -> [f64; 3] {
