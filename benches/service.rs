@@ -1,0 +1,168 @@
+//! Service benchmark: the real server (release binary, CPU executor) on
+//! ephemeral ports, `POST /filter` from `c` concurrent HTTP clients, for
+//! noisy clouds of each size. Prints throughput (points/s over the wall
+//! time of a cell) and per-request latency p50/p99.
+//!
+//! `cargo bench --workspace --features wgpu --bench service`
+//!
+//! Knobs (environment): HYBRIDPF_BENCH_SIZES (default 10000,50000),
+//! HYBRIDPF_BENCH_CONCURRENCY (1,4,16), HYBRIDPF_BENCH_ROUNDS (requests per
+//! client, 2), HYBRIDPF_BENCH_SERVER_ARGS (extra `serve` flags, e.g.
+//! `--coverage 2 --model path.bpk`).
+
+use std::io::{BufRead, BufReader};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use hybridpf_pointcloud::noise::{NoiseKind, add_noise};
+use hybridpf_pointcloud::ply::write_ply;
+use hybridpf_pointcloud::sampling::sample_blue_noise;
+use hybridpf_pointcloud::{Encoding, PointCloud, TriangleMesh};
+
+struct Server {
+    child: Child,
+    http: String,
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn list<T: std::str::FromStr>(var: &str, default: &str) -> Vec<T> {
+    std::env::var(var)
+        .unwrap_or_else(|_| default.into())
+        .split(',')
+        .map(|s| {
+            s.trim()
+                .parse()
+                .unwrap_or_else(|_| panic!("{var}: '{s}' is not a number"))
+        })
+        .collect()
+}
+
+fn start_server(extra: &str) -> Server {
+    let mut child = Command::new(env!("CARGO_BIN_EXE_hybridpf"))
+        .args(["serve", "--http", "127.0.0.1:0", "--grpc", "127.0.0.1:0"])
+        .args(extra.split_whitespace())
+        .env("RUST_LOG", "warn")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start hybridpf serve");
+    let mut line = String::new();
+    BufReader::new(child.stdout.take().expect("stdout"))
+        .read_line(&mut line)
+        .expect("listening line");
+    let http = line
+        .split_whitespace()
+        .find_map(|w| w.strip_prefix("http="))
+        .expect("address printed")
+        .to_string();
+    Server {
+        child,
+        http: format!("http://{http}"),
+    }
+}
+
+fn noisy_cloud(points: usize) -> Vec<u8> {
+    let mesh_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/train-meshes/pig.off");
+    let mesh = TriangleMesh::load(&mesh_path).expect("benchmark mesh");
+    let clean = sample_blue_noise(&mesh, points, 1);
+    let noisy = add_noise(&clean, NoiseKind::Gaussian, 0.01, 2);
+    write_ply(
+        &PointCloud::from_positions(noisy),
+        Some(Encoding::BinaryLittleEndian),
+    )
+}
+
+fn percentile(sorted: &[f64], p: f64) -> f64 {
+    let i = ((sorted.len() as f64 - 1.0) * p).round() as usize;
+    sorted[i.min(sorted.len() - 1)]
+}
+
+fn main() {
+    // `cargo bench` passes `--bench`; a filter argument is not used.
+    let sizes: Vec<usize> = list("HYBRIDPF_BENCH_SIZES", "10000,50000");
+    let concurrency: Vec<usize> = list("HYBRIDPF_BENCH_CONCURRENCY", "1,4,16");
+    let rounds: Vec<usize> = list("HYBRIDPF_BENCH_ROUNDS", "2");
+    let extra = std::env::var("HYBRIDPF_BENCH_SERVER_ARGS").unwrap_or_default();
+    let server = start_server(&extra);
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .expect("runtime");
+    let client = reqwest::Client::builder()
+        .timeout(Duration::from_secs(3600))
+        .build()
+        .expect("client");
+    rt.block_on(async {
+        let deadline = Instant::now() + Duration::from_secs(120);
+        while client
+            .get(format!("{}/readyz", server.http))
+            .send()
+            .await
+            .map(|r| r.status().as_u16())
+            .unwrap_or(0)
+            != 200
+        {
+            assert!(Instant::now() < deadline, "server never became ready");
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+    });
+    println!("server flags: {}", if extra.is_empty() { "(defaults)" } else { &extra });
+    println!("| points | concurrency | requests | points/s | p50 s | p99 s |");
+    println!("|---|---|---|---|---|---|");
+    for &points in &sizes {
+        let body = noisy_cloud(points);
+        for &c in &concurrency {
+            let requests = c * rounds[0];
+            let started = Instant::now();
+            let latencies: Vec<f64> = rt.block_on(async {
+                let mut tasks = Vec::new();
+                for _ in 0..c {
+                    let client = client.clone();
+                    let url = format!("{}/filter", server.http);
+                    let body = body.clone();
+                    let per_client = rounds[0];
+                    tasks.push(tokio::spawn(async move {
+                        let mut out = Vec::new();
+                        for _ in 0..per_client {
+                            let t = Instant::now();
+                            let r = client
+                                .post(&url)
+                                .header("content-type", "application/octet-stream")
+                                .body(body.clone())
+                                .send()
+                                .await
+                                .expect("request");
+                            let status = r.status();
+                            let bytes = r.bytes().await.expect("body");
+                            assert!(status.is_success(), "{status}: {}", String::from_utf8_lossy(&bytes));
+                            out.push(t.elapsed().as_secs_f64());
+                        }
+                        out
+                    }));
+                }
+                let mut all = Vec::new();
+                for t in tasks {
+                    all.extend(t.await.expect("client task"));
+                }
+                all
+            });
+            let wall = started.elapsed().as_secs_f64();
+            let mut sorted = latencies;
+            sorted.sort_by(f64::total_cmp);
+            println!(
+                "| {points} | {c} | {requests} | {:.0} | {:.2} | {:.2} |",
+                (points * requests) as f64 / wall,
+                percentile(&sorted, 0.5),
+                percentile(&sorted, 0.99)
+            );
+        }
+    }
+}

@@ -1,0 +1,205 @@
+//! A training run on disk, so training resumes across sessions:
+//!
+//! ```text
+//! RUN/run.json              what the run trains (fixed at its start)
+//! RUN/log.jsonl             one JSON object per logged step and validation
+//! RUN/step-000123/          model.bpk + model.json, optimizer.bpk, state.json
+//! RUN/latest                name of the newest complete checkpoint (written last)
+//! RUN/best/                 the checkpoint with the lowest validation CD
+//! ```
+//!
+//! A checkpoint is written into a fresh folder and only then named in
+//! `latest` (atomically, by rename), so a run killed mid-write resumes from
+//! the previous one.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use burn::optim::ModuleOptimizer;
+use burn::prelude::*;
+use hybridpf_model::weights::{self, ModelMeta};
+use hybridpf_model::{HybridPf, HybridPfConfig};
+
+use thiserror::Error;
+
+use crate::step::ShortLoss;
+
+#[derive(Debug, Error)]
+pub enum CheckpointError {
+    #[error("{path}: {message}")]
+    Io { path: PathBuf, message: String },
+    #[error("{0}")]
+    Weights(#[from] weights::WeightsError),
+    #[error("{path}: {message}")]
+    Json { path: PathBuf, message: String },
+    #[error("run {0} has no checkpoint to resume from")]
+    NothingToResume(PathBuf),
+}
+
+fn io(path: &Path) -> impl Fn(std::io::Error) -> CheckpointError + '_ {
+    move |e| CheckpointError::Io {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    }
+}
+
+/// What a run trains; fixed when it starts and checked on resume.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RunConfig {
+    pub model: HybridPfConfig,
+    pub batch: usize,
+    pub patch_size: usize,
+    pub lr: f64,
+    pub loss: ShortLoss,
+    pub lambda: f32,
+    /// False: the LongModule is frozen and L_L is not computed.
+    pub train_long: bool,
+    /// Where the LongModule was warm-started from, if anywhere.
+    pub init_long: Option<String>,
+    pub seed: u64,
+    pub train_meshes: Vec<String>,
+    pub validation_meshes: Vec<String>,
+}
+
+/// Progress carried across checkpoints.
+#[derive(Clone, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct RunState {
+    /// Optimisation steps done.
+    pub step: u64,
+    /// Wall seconds spent training (all sessions).
+    pub train_seconds: f64,
+    /// Lowest mean validation CD ×10⁴ so far, and its step.
+    pub best_cd: Option<(f64, u64)>,
+}
+
+fn read_json<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, CheckpointError> {
+    let text = std::fs::read_to_string(path).map_err(io(path))?;
+    serde_json::from_str(&text).map_err(|e| CheckpointError::Json {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
+}
+
+fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> Result<(), CheckpointError> {
+    let text = serde_json::to_string_pretty(value).expect("serialisable") + "\n";
+    std::fs::write(path, text).map_err(io(path))
+}
+
+pub struct Run {
+    pub dir: PathBuf,
+}
+
+impl Run {
+    pub fn new(dir: impl Into<PathBuf>) -> Self {
+        Self { dir: dir.into() }
+    }
+
+    pub fn config_path(&self) -> PathBuf {
+        self.dir.join("run.json")
+    }
+
+    pub fn exists(&self) -> bool {
+        self.config_path().exists()
+    }
+
+    pub fn start(&self, config: &RunConfig) -> Result<(), CheckpointError> {
+        std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
+        write_json(&self.config_path(), config)
+    }
+
+    pub fn config(&self) -> Result<RunConfig, CheckpointError> {
+        read_json(&self.config_path())
+    }
+
+    /// Appends one JSON object to the run's log.
+    pub fn log(&self, value: &serde_json::Value) -> Result<(), CheckpointError> {
+        let path = self.dir.join("log.jsonl");
+        let mut file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&path)
+            .map_err(io(&path))?;
+        writeln!(file, "{value}").map_err(io(&path))
+    }
+
+    /// Writes a complete checkpoint and makes it the one to resume from.
+    pub fn save(
+        &self,
+        model: &HybridPf,
+        optimizer: &ModuleOptimizer,
+        state: &RunState,
+        meta: &ModelMeta,
+    ) -> Result<PathBuf, CheckpointError> {
+        let name = format!("step-{:07}", state.step);
+        let folder = self.dir.join(&name);
+        write_checkpoint(&folder, model, Some(optimizer), state, meta)?;
+        let latest = self.dir.join("latest");
+        let tmp = self.dir.join("latest.tmp");
+        std::fs::write(&tmp, &name).map_err(io(&tmp))?;
+        std::fs::rename(&tmp, &latest).map_err(io(&latest))?;
+        // Older checkpoints are intermediate: keep only the newest.
+        for entry in std::fs::read_dir(&self.dir).map_err(io(&self.dir))?.flatten() {
+            let file_name = entry.file_name().to_string_lossy().into_owned();
+            if file_name.starts_with("step-") && file_name != name {
+                let _ = std::fs::remove_dir_all(entry.path());
+            }
+        }
+        Ok(folder)
+    }
+
+    /// Copies a model as the run's best (model and state only).
+    pub fn save_best(&self, model: &HybridPf, state: &RunState, meta: &ModelMeta) -> Result<PathBuf, CheckpointError> {
+        let folder = self.dir.join("best");
+        let tmp = self.dir.join("best.tmp");
+        let _ = std::fs::remove_dir_all(&tmp);
+        write_checkpoint(&tmp, model, None, state, meta)?;
+        let _ = std::fs::remove_dir_all(&folder);
+        std::fs::rename(&tmp, &folder).map_err(io(&folder))?;
+        Ok(folder)
+    }
+
+    /// The newest checkpoint folder.
+    pub fn latest(&self) -> Result<PathBuf, CheckpointError> {
+        let latest = self.dir.join("latest");
+        let name = std::fs::read_to_string(&latest)
+            .map_err(|_| CheckpointError::NothingToResume(self.dir.clone()))?;
+        Ok(self.dir.join(name.trim()))
+    }
+
+    /// Loads the newest checkpoint onto `device` (an autodiff device to train).
+    pub fn resume(
+        &self,
+        optimizer: ModuleOptimizer,
+        device: &Device,
+    ) -> Result<(HybridPf, ModuleOptimizer, RunState), CheckpointError> {
+        let folder = self.latest()?;
+        let (model, _) = weights::load(&folder.join("model.bpk"), device)?;
+        let opt_path = folder.join("optimizer.bpk");
+        let optimizer = optimizer.load(&opt_path).map_err(|e| CheckpointError::Io {
+            path: opt_path.clone(),
+            message: e.to_string(),
+        })?;
+        let state = read_json(&folder.join("state.json"))?;
+        Ok((model, optimizer, state))
+    }
+}
+
+fn write_checkpoint(
+    folder: &Path,
+    model: &HybridPf,
+    optimizer: Option<&ModuleOptimizer>,
+    state: &RunState,
+    meta: &ModelMeta,
+) -> Result<(), CheckpointError> {
+    let _ = std::fs::remove_dir_all(folder);
+    std::fs::create_dir_all(folder).map_err(io(folder))?;
+    weights::save(&model.valid(), meta, &folder.join("model.bpk"))?;
+    if let Some(optimizer) = optimizer {
+        let path = folder.join("optimizer.bpk");
+        optimizer.save(&path).map_err(|e| CheckpointError::Io {
+            path: path.clone(),
+            message: e.to_string(),
+        })?;
+    }
+    write_json(&folder.join("state.json"), state)
+}

@@ -1,0 +1,204 @@
+//! `hybridpf-train`: trains HybridPF (model-spec §3) and validates it with the
+//! service's own pipeline. Runs checkpoint and resume, so training spans sessions.
+
+mod checkpoint;
+mod data;
+mod emd;
+mod step;
+mod train;
+mod validate;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+use hybridpf_engine::PatchConfig;
+use hybridpf_pointcloud::noise::NoiseKind;
+
+#[derive(Parser)]
+#[command(name = "hybridpf-train", version, about = "Train and validate HybridPF")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Train (or resume with --resume) a run.
+    Train(train::TrainArgs),
+    /// Time the parts of a training step (data, forward, EMD, backward) per preset.
+    Measure(train::MeasureArgs),
+    /// Validate a model record on the held-out meshes with the real pipeline.
+    Validate(ValidateArgs),
+    /// Sample and cache every training and validation cloud, and time it.
+    Prepare(DataArgs),
+}
+
+/// Where the meshes are and where sampled clouds are cached.
+#[derive(Args, Clone, Debug)]
+pub struct DataArgs {
+    /// Folder of training meshes (OFF, PLY, OBJ).
+    #[arg(long, env = "HYBRIDPF_TRAIN_MESHES", default_value = "../shared/data/train-meshes")]
+    pub meshes: PathBuf,
+    /// Cache of sampled clouds (never committed).
+    #[arg(long, env = "HYBRIDPF_TRAIN_CACHE", default_value = "target/train-cache")]
+    pub cache: PathBuf,
+}
+
+/// Which validation cells to run.
+#[derive(Args, Clone, Debug)]
+pub struct ValidationArgs {
+    /// Cloud sizes to validate at.
+    #[arg(long = "val-points", env = "HYBRIDPF_VAL_POINTS", value_delimiter = ',', default_value = "10000")]
+    pub val_points: Vec<usize>,
+    /// Noise levels (fractions of the bounding-sphere radius).
+    #[arg(long = "val-levels", env = "HYBRIDPF_VAL_LEVELS", value_delimiter = ',', default_value = "0.01,0.02,0.03")]
+    pub val_levels: Vec<f64>,
+    /// Noise model.
+    #[arg(long = "val-noise", env = "HYBRIDPF_VAL_NOISE", default_value = "gaussian")]
+    pub val_noise: NoiseKind,
+    /// How many of the held-out meshes to use (all by default).
+    #[arg(long = "val-meshes", env = "HYBRIDPF_VAL_MESHES")]
+    pub val_meshes: Option<usize>,
+    /// Patch size, coverage, batch and steps of the inference pipeline.
+    #[arg(long = "val-patch-size", default_value_t = 1000)]
+    pub val_patch_size: usize,
+    #[arg(long = "val-coverage", default_value_t = 6.0)]
+    pub val_coverage: f64,
+    #[arg(long = "val-batch", default_value_t = 16)]
+    pub val_batch: usize,
+    #[arg(long = "val-iterations", default_value_t = 4)]
+    pub val_iterations: usize,
+}
+
+impl ValidationArgs {
+    pub fn plan(&self) -> validate::ValidationPlan {
+        validate::ValidationPlan {
+            points: self.val_points.clone(),
+            levels: self.val_levels.clone(),
+            noise: self.val_noise,
+            patch: PatchConfig {
+                patch_size: self.val_patch_size,
+                coverage: self.val_coverage,
+            },
+            batch: self.val_batch,
+            iterations: self.val_iterations,
+        }
+    }
+}
+
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum Backend {
+    Cpu,
+    Wgpu,
+}
+
+impl Backend {
+    pub fn device(self) -> Result<burn::prelude::Device, String> {
+        let kind = match self {
+            Backend::Cpu => hybridpf_engine::BackendKind::Cpu,
+            Backend::Wgpu => hybridpf_engine::BackendKind::Wgpu,
+        };
+        kind.device().map_err(|e| e.to_string())
+    }
+}
+
+#[derive(Args)]
+struct ValidateArgs {
+    /// Model record (`.bpk`, with its `.json` beside it).
+    #[arg(long)]
+    model: PathBuf,
+    #[command(flatten)]
+    data: DataArgs,
+    #[command(flatten)]
+    validation: ValidationArgs,
+    #[arg(long, value_enum, default_value_t = Backend::Cpu)]
+    backend: Backend,
+    /// Also write every cell as JSON lines here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+fn run_validate(args: ValidateArgs) -> Result<(), String> {
+    let device = args.backend.device()?;
+    let (model, meta) =
+        hybridpf_model::weights::load(&args.model, &device).map_err(|e| e.to_string())?;
+    let (_, mut held_out) = data::split_meshes(&args.data.meshes).map_err(|e| e.to_string())?;
+    if let Some(k) = args.validation.val_meshes {
+        held_out.truncate(k);
+    }
+    eprintln!(
+        "validating {} ({}) on {}",
+        args.model.display(),
+        meta.config.preset,
+        held_out.iter().map(|m| m.name.as_str()).collect::<Vec<_>>().join(", ")
+    );
+    let mut lines = Vec::new();
+    let results = validate::validate(
+        &model,
+        &device,
+        &held_out,
+        &args.data.cache,
+        &args.validation.plan(),
+        &mut |r| {
+            eprintln!(
+                "{} {} {} {:.1}%: CD {:.2} → {:.2}, P2M {:.2} → {:.2} ({:.1} s)",
+                r.mesh, r.points, r.noise, r.level * 100.0, r.noisy_cd, r.cd, r.noisy_p2m, r.p2m, r.seconds
+            );
+            lines.push(serde_json::to_string(r).expect("serialisable"));
+        },
+    )
+    .map_err(|e| e.to_string())?;
+    if let Some(path) = &args.json {
+        std::fs::write(path, lines.join("\n") + "\n").map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    print!("{}", validate::markdown_table(&validate::summarise(&results)));
+    Ok(())
+}
+
+fn run_prepare(args: DataArgs) -> Result<(), String> {
+    let started = std::time::Instant::now();
+    let (train, held_out) = data::split_meshes(&args.meshes).map_err(|e| e.to_string())?;
+    let shapes = data::load_training_shapes(&args.cache, &train).map_err(|e| e.to_string())?;
+    for file in &held_out {
+        for n in [10_000, 50_000] {
+            data::cached_sample(&args.cache, file, n).map_err(|e| e.to_string())?;
+        }
+    }
+    println!(
+        "{} training shapes × {} resolutions and {} validation meshes ready in {:.1} s ({})",
+        shapes.len(),
+        data::RESOLUTIONS.len(),
+        held_out.len(),
+        started.elapsed().as_secs_f64(),
+        args.cache.display()
+    );
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Train(args) => train::run(args),
+        Command::Measure(args) => train::measure(args),
+        Command::Validate(args) => run_validate(args),
+        Command::Prepare(args) => run_prepare(args),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    #[test]
+    fn the_command_line_is_consistent() {
+        super::Cli::command().debug_assert();
+    }
+}

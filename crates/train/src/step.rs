@@ -1,0 +1,149 @@
+//! One optimisation step: L_H = λ·L_S + L_L (model-spec §3.3).
+//!
+//! * L_S (EMD): x̃1 = x_t + s on all points; an exact bijection to x1 per
+//!   patch, solved on CPU threads; mean matched (non-squared) distance, the
+//!   matching held constant for the gradient.
+//! * L_S (L2, the HybridPFv2 ablation): mean ‖s − (x1 − x_t)‖².
+//! * L_L as StraightPCF's VelocityModule: D_L on 128 random points (shared by
+//!   the batch), mean ‖v − (x1 − x0)‖² / 0.01.
+
+use std::time::{Duration, Instant};
+
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::prelude::*;
+use hybridpf_model::HybridPf;
+use rand::SeedableRng;
+use rand::seq::index::sample;
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+
+use crate::data::Batch;
+use crate::emd;
+
+/// Points the LongModule loss decodes per patch (StraightPCF).
+const LONG_LOSS_POINTS: usize = 128;
+/// StraightPCF's `dsm_sigma` divisor of L_L.
+const LONG_LOSS_SCALE: f32 = 0.01;
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ShortLoss {
+    /// Exact earth mover's distance (HybridPF).
+    Emd,
+    /// Index-paired L2 (the HybridPFv2 ablation).
+    L2,
+}
+
+#[derive(Clone, Copy, Debug)]
+pub struct LossOptions {
+    pub short: ShortLoss,
+    /// λ in L_H = λ·L_S + L_L.
+    pub lambda: f32,
+    /// Train the LongModule too (false: it is frozen and L_L is skipped).
+    pub train_long: bool,
+}
+
+/// What one step measured.
+#[derive(Clone, Copy, Debug, Default, serde::Serialize)]
+pub struct StepStats {
+    pub loss: f64,
+    pub short_loss: f64,
+    pub long_loss: f64,
+    #[serde(serialize_with = "ms")]
+    pub forward: Duration,
+    #[serde(serialize_with = "ms")]
+    pub emd: Duration,
+    #[serde(serialize_with = "ms")]
+    pub backward: Duration,
+}
+
+fn ms<S: serde::Serializer>(d: &Duration, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_f64(d.as_secs_f64() * 1e3)
+}
+
+/// Runs forward, loss, backward and one Adam update; returns the updated model.
+pub fn train_step(
+    model: HybridPf,
+    optimizer: &mut ModuleOptimizer,
+    lr: f64,
+    batch: &Batch,
+    options: LossOptions,
+    step: u64,
+    device: &Device,
+) -> (HybridPf, StepStats) {
+    let (b, n) = (batch.patches, batch.patch_size);
+    let tensor = |v: &[f32]| Tensor::<3>::from_data(TensorData::new(v.to_vec(), [b, n, 3]), device);
+    let x_t = tensor(&batch.interpolated);
+    let mut stats = StepStats::default();
+
+    let started = Instant::now();
+    let out = model.forward(x_t.clone());
+    let predicted = x_t.clone() + out.score.clone();
+    stats.forward = started.elapsed();
+
+    let short = match options.short {
+        ShortLoss::Emd => {
+            let started = Instant::now();
+            let values: Vec<f32> = predicted
+                .clone()
+                .detach()
+                .into_data()
+                .try_to_vec::<f32>()
+                .expect("float32 predictions");
+            let target = matched_targets(&values, &batch.clean, n);
+            stats.emd = started.elapsed();
+            let d2 = (predicted - tensor(&target)).powf_scalar(2.0).sum_dim(2);
+            (d2 + 1e-12).sqrt().mean()
+        }
+        ShortLoss::L2 => {
+            let want = tensor(&batch.clean) - x_t;
+            (out.score - want).powf_scalar(2.0).sum_dim(2).mean()
+        }
+    };
+    let mut loss = short.clone().mul_scalar(options.lambda);
+    let mut long_loss = None;
+    if options.train_long {
+        let mut rng = ChaCha8Rng::seed_from_u64(step ^ 0x10a6_1055);
+        let picked: Vec<i64> = sample(&mut rng, n, LONG_LOSS_POINTS.min(n))
+            .into_iter()
+            .map(|i| i as i64)
+            .collect();
+        let count = picked.len();
+        let idx = Tensor::<1, Int>::from_data(TensorData::new(picked, [count]), device);
+        let velocity = model
+            .long_decoder
+            .forward(out.long.features.select(1, idx.clone()));
+        let want = (tensor(&batch.clean) - tensor(&batch.noisy)).select(1, idx);
+        let l = (velocity - want)
+            .powf_scalar(2.0)
+            .sum_dim(2)
+            .mean()
+            .div_scalar(LONG_LOSS_SCALE);
+        loss = loss + l.clone();
+        long_loss = Some(l);
+    }
+
+    let started = Instant::now();
+    let scalar = |t: Tensor<1>| t.into_scalar::<f32>() as f64;
+    stats.loss = scalar(loss.clone().detach());
+    stats.short_loss = scalar(short.detach());
+    stats.long_loss = long_loss.map(|l| scalar(l.detach())).unwrap_or(0.0);
+    let grads = GradientsParams::from_grads(loss.backward(), &model);
+    let model = optimizer.step(lr, model, grads);
+    stats.backward = started.elapsed();
+    (model, stats)
+}
+
+/// For every patch, x1 reordered by the optimal matching to the prediction.
+fn matched_targets(predicted: &[f32], clean: &[f32], n: usize) -> Vec<f32> {
+    let points = |v: &[f32]| -> Vec<[f32; 3]> { v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() };
+    predicted
+        .par_chunks(n * 3)
+        .zip(clean.par_chunks(n * 3))
+        .flat_map_iter(|(pred, x1)| {
+            let (pred, x1) = (points(pred), points(x1));
+            let matching = emd::assignment(&pred, &x1);
+            matching.into_iter().flat_map(move |j| x1[j])
+        })
+        .collect()
+}

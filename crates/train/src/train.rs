@@ -1,0 +1,423 @@
+//! The training loop: batches from a producer thread, Adam steps, periodic
+//! checkpoints and validation, and a clean stop on SIGINT/SIGTERM or when
+//! the time budget is spent.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::sync_channel;
+use std::time::{Duration, Instant};
+
+use burn::module::Module;
+use burn::optim::AdamConfig;
+use burn::prelude::*;
+use clap::Args;
+use hybridpf_model::weights::ModelMeta;
+use hybridpf_model::{HybridPf, HybridPfConfig};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::checkpoint::{Run, RunConfig, RunState};
+use crate::data::{self, Batch, TrainingShape};
+use crate::step::{LossOptions, ShortLoss, StepStats, train_step};
+use crate::validate::{self, ValidationResult};
+use crate::{Backend, DataArgs, ValidationArgs};
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum LongMode {
+    /// Train E_L and D_L with the rest (L_L on).
+    Train,
+    /// Keep the LongModule as loaded (warm start) and train the ShortModule alone.
+    Freeze,
+}
+
+#[derive(Args)]
+pub struct TrainArgs {
+    /// Run folder (config, checkpoints, log).
+    #[arg(long, env = "HYBRIDPF_TRAIN_RUN")]
+    pub run: PathBuf,
+    /// Continue the run from its newest checkpoint.
+    #[arg(long)]
+    pub resume: bool,
+    /// Architecture preset (paper, lite, fast).
+    #[arg(long, default_value = "paper")]
+    pub preset: String,
+    /// Patches per step.
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    /// Points per training patch.
+    #[arg(long, default_value_t = 1000)]
+    pub patch_size: usize,
+    /// Adam learning rate.
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    /// ShortModule loss: exact EMD (HybridPF) or index-paired L2 (HybridPFv2).
+    #[arg(long, value_enum, default_value_t = ShortLoss::Emd)]
+    pub loss: ShortLoss,
+    /// λ in L_H = λ·L_S + L_L.
+    #[arg(long, default_value_t = 10.0)]
+    pub lambda: f32,
+    /// Warm-start the LongModule from StraightPCF's published VelocityModule (safetensors).
+    #[arg(long)]
+    pub init_long: Option<PathBuf>,
+    /// Train or freeze the LongModule.
+    #[arg(long, value_enum, default_value_t = LongMode::Train)]
+    pub long: LongMode,
+    /// Seed of initialisation and the data stream.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// Total steps of the run (all sessions).
+    #[arg(long, default_value_t = 600_000)]
+    pub steps: u64,
+    /// Stop (with a checkpoint) after this many minutes of this session.
+    #[arg(long, env = "HYBRIDPF_TRAIN_MAX_MINUTES")]
+    pub max_minutes: Option<f64>,
+    /// Minutes between checkpoints.
+    #[arg(long, default_value_t = 5.0)]
+    pub checkpoint_minutes: f64,
+    /// Validate every this many steps (0: only when the session ends).
+    #[arg(long, default_value_t = 0)]
+    pub validate_every: u64,
+    /// Skip validation when the session ends.
+    #[arg(long)]
+    pub no_final_validation: bool,
+    /// Steps between log lines.
+    #[arg(long, default_value_t = 10)]
+    pub log_every: u64,
+    #[arg(long, value_enum, default_value_t = Backend::Cpu)]
+    pub backend: Backend,
+    #[command(flatten)]
+    pub data: DataArgs,
+    #[command(flatten)]
+    pub validation: ValidationArgs,
+}
+
+fn preset(name: &str) -> Result<HybridPfConfig, String> {
+    HybridPfConfig::preset(name)
+        .ok_or_else(|| format!("unknown preset '{name}' ({})", HybridPfConfig::PRESETS.join(", ")))
+}
+
+/// A fresh model, its LongModule optionally warm-started and frozen.
+fn initial_model(
+    config: &HybridPfConfig,
+    init_long: Option<&PathBuf>,
+    long: LongMode,
+    device: &Device,
+) -> Result<HybridPf, String> {
+    let mut model = config.init(device);
+    if let Some(path) = init_long {
+        let bytes = std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))?;
+        model = hybridpf_model::import::import_straightpcf_long_module(model, &bytes, device)
+            .map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    Ok(apply_long_mode(model.train(), long))
+}
+
+fn apply_long_mode(mut model: HybridPf, long: LongMode) -> HybridPf {
+    if long == LongMode::Freeze {
+        model.long_encoder = model.long_encoder.freeze();
+        model.long_decoder = model.long_decoder.freeze();
+    }
+    model
+}
+
+/// Batches `first..` on a thread of their own, two ahead of the trainer.
+fn spawn_producer(
+    shapes: Arc<Vec<TrainingShape>>,
+    batch: usize,
+    patch_size: usize,
+    seed: u64,
+    first: u64,
+) -> std::sync::mpsc::Receiver<(Batch, Duration)> {
+    let (tx, rx) = sync_channel(2);
+    std::thread::spawn(move || {
+        for index in first.. {
+            let started = Instant::now();
+            let b = data::draw_batch(&shapes, batch, patch_size, seed, index);
+            if tx.send((b, started.elapsed())).is_err() {
+                break;
+            }
+        }
+    });
+    rx
+}
+
+pub fn run(args: TrainArgs) -> Result<(), String> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(signal, stop.clone()).map_err(|e| e.to_string())?;
+    }
+    let session_started = Instant::now();
+    let device = args.backend.device()?.autodiff();
+    let run = Run::new(&args.run);
+    let (train_meshes, mut held_out) = data::split_meshes(&args.data.meshes).map_err(|e| e.to_string())?;
+    if let Some(k) = args.validation.val_meshes {
+        held_out.truncate(k);
+    }
+
+    let optimizer = AdamConfig::new().init();
+    let (config, mut model, mut optimizer, mut state) = if args.resume {
+        let config = run.config().map_err(|e| e.to_string())?;
+        let (model, optimizer, state) = run.resume(optimizer, &device).map_err(|e| e.to_string())?;
+        let long = if config.train_long { LongMode::Train } else { LongMode::Freeze };
+        eprintln!("resuming {} at step {}", args.run.display(), state.step);
+        (config.clone(), apply_long_mode(model.train(), long), optimizer, state)
+    } else {
+        if run.exists() {
+            return Err(format!(
+                "{} already holds a run; pass --resume to continue it or choose another --run",
+                args.run.display()
+            ));
+        }
+        let model_config = preset(&args.preset)?;
+        let config = RunConfig {
+            model: model_config.clone(),
+            batch: args.batch,
+            patch_size: args.patch_size,
+            lr: args.lr,
+            loss: args.loss,
+            lambda: args.lambda,
+            train_long: args.long == LongMode::Train,
+            init_long: args.init_long.as_ref().map(|p| p.display().to_string()),
+            seed: args.seed,
+            train_meshes: train_meshes.iter().map(|m| m.name.clone()).collect(),
+            validation_meshes: held_out.iter().map(|m| m.name.clone()).collect(),
+        };
+        let model = initial_model(&model_config, args.init_long.as_ref(), args.long, &device)?;
+        run.start(&config).map_err(|e| e.to_string())?;
+        (config, model, optimizer, RunState::default())
+    };
+    let meta = |state: &RunState| {
+        ModelMeta::new(
+            config.model.clone(),
+            format!(
+                "hybridpf-train run '{}': {} steps of batch {} ({:?} loss, λ = {}, lr {}), LongModule {}{}",
+                args.run.file_name().unwrap_or_default().to_string_lossy(),
+                state.step,
+                config.batch,
+                config.loss,
+                config.lambda,
+                config.lr,
+                if config.train_long { "trained" } else { "frozen" },
+                match &config.init_long {
+                    Some(p) => format!(", warm-started from StraightPCF's published VelocityModule ({p}, MIT)"),
+                    None => String::new(),
+                }
+            ),
+            false,
+        )
+    };
+
+    let data_started = Instant::now();
+    let shapes = Arc::new(
+        data::load_training_shapes(&args.data.cache, &train_meshes).map_err(|e| e.to_string())?,
+    );
+    eprintln!(
+        "{} training shapes × {} resolutions loaded in {:.1} s; validation on {}",
+        shapes.len(),
+        data::RESOLUTIONS.len(),
+        data_started.elapsed().as_secs_f64(),
+        held_out.iter().map(|m| m.name.as_str()).collect::<Vec<_>>().join(", ")
+    );
+    let batches = spawn_producer(shapes, config.batch, config.patch_size, config.seed, state.step);
+    let options = LossOptions {
+        short: config.loss,
+        lambda: config.lambda,
+        train_long: config.train_long,
+    };
+
+    let budget = args.max_minutes.map(|m| Duration::from_secs_f64(m * 60.0));
+    let bar = ProgressBar::new(args.steps);
+    bar.set_style(
+        ProgressStyle::with_template("{elapsed_precise} step {pos}/{len} {msg}")
+            .expect("static template"),
+    );
+    bar.set_position(state.step);
+    let mut last_checkpoint = Instant::now();
+    let mut window: Vec<StepStats> = Vec::new();
+    let mut data_wait = Duration::ZERO;
+    let mut data_made = Duration::ZERO;
+    let validate_now = |model: &HybridPf, state: &RunState| -> Result<Vec<ValidationResult>, String> {
+        let plain = model.valid();
+        validate::validate(
+            &plain,
+            &device.clone().inner(),
+            &held_out,
+            &args.data.cache,
+            &args.validation.plan(),
+            &mut |r| {
+                let _ = run.log(&serde_json::json!({"validation": r, "step": state.step}));
+            },
+        )
+        .map_err(|e| e.to_string())
+    };
+    let record_validation = |model: &HybridPf, state: &mut RunState| -> Result<(), String> {
+        bar.set_message("validating");
+        let results = validate_now(model, state)?;
+        let summaries = validate::summarise(&results);
+        let mean_cd = summaries.iter().map(|s| s.cd).sum::<f64>() / summaries.len().max(1) as f64;
+        run.log(&serde_json::json!({"step": state.step, "validation_summary": summaries, "mean_cd": mean_cd}))
+            .map_err(|e| e.to_string())?;
+        bar.println(format!("step {}: validation\n{}", state.step, validate::markdown_table(&summaries)));
+        if state.best_cd.is_none_or(|(best, _)| mean_cd < best) {
+            state.best_cd = Some((mean_cd, state.step));
+            run.save_best(model, state, &meta(state)).map_err(|e| e.to_string())?;
+        }
+        Ok(())
+    };
+
+    let mut reason = "the step target was reached";
+    while state.step < args.steps {
+        if stop.load(Ordering::Relaxed) {
+            reason = "a signal asked to stop";
+            break;
+        }
+        if budget.is_some_and(|b| session_started.elapsed() >= b) {
+            reason = "--max-minutes was reached";
+            break;
+        }
+        let waited = Instant::now();
+        let (batch, made) = batches.recv().map_err(|_| "the batch producer stopped".to_string())?;
+        data_wait += waited.elapsed();
+        data_made += made;
+        let step_started = Instant::now();
+        let (next, stats) = train_step(model, &mut optimizer, config.lr, &batch, options, state.step, &device);
+        model = next;
+        state.step += 1;
+        state.train_seconds += step_started.elapsed().as_secs_f64() + waited.elapsed().as_secs_f64();
+        if !stats.loss.is_finite() {
+            return Err(format!("the loss became {} at step {}", stats.loss, state.step));
+        }
+        window.push(stats);
+        bar.set_position(state.step);
+        let seconds_per_step = state.train_seconds / state.step.max(1) as f64;
+        let left = budget
+            .map(|b| b.saturating_sub(session_started.elapsed()).as_secs_f64())
+            .unwrap_or(f64::INFINITY)
+            .min((args.steps - state.step) as f64 * seconds_per_step);
+        bar.set_message(format!(
+            "loss {:.4} (short {:.4}, long {:.4}) {:.2} steps/s, stops in {}",
+            stats.loss,
+            stats.short_loss,
+            stats.long_loss,
+            1.0 / step_started.elapsed().as_secs_f64(),
+            human(left)
+        ));
+        if state.step % args.log_every.max(1) == 0 {
+            let n = window.len() as f64;
+            let mean = |f: &dyn Fn(&StepStats) -> f64| window.iter().map(f).sum::<f64>() / n;
+            run.log(&serde_json::json!({
+                "step": state.step,
+                "loss": mean(&|s| s.loss),
+                "short_loss": mean(&|s| s.short_loss),
+                "long_loss": mean(&|s| s.long_loss),
+                "forward_ms": mean(&|s| s.forward.as_secs_f64() * 1e3),
+                "emd_ms": mean(&|s| s.emd.as_secs_f64() * 1e3),
+                "backward_ms": mean(&|s| s.backward.as_secs_f64() * 1e3),
+                "data_made_ms": data_made.as_secs_f64() * 1e3 / n,
+                "data_wait_ms": data_wait.as_secs_f64() * 1e3 / n,
+                "train_seconds": state.train_seconds,
+            }))
+            .map_err(|e| e.to_string())?;
+            window.clear();
+            data_wait = Duration::ZERO;
+            data_made = Duration::ZERO;
+        }
+        if args.validate_every > 0 && state.step % args.validate_every == 0 {
+            record_validation(&model, &mut state)?;
+        }
+        if last_checkpoint.elapsed().as_secs_f64() >= args.checkpoint_minutes * 60.0 {
+            run.save(&model, &optimizer, &state, &meta(&state)).map_err(|e| e.to_string())?;
+            last_checkpoint = Instant::now();
+        }
+    }
+    bar.finish_and_clear();
+    let folder = run.save(&model, &optimizer, &state, &meta(&state)).map_err(|e| e.to_string())?;
+    eprintln!(
+        "stopped at step {} because {reason}; checkpoint {} ({:.1} min of training in all)",
+        state.step,
+        folder.display(),
+        state.train_seconds / 60.0
+    );
+    if !args.no_final_validation && !stop.load(Ordering::Relaxed) {
+        record_validation(&model, &mut state)?;
+        run.save(&model, &optimizer, &state, &meta(&state)).map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+fn human(seconds: f64) -> String {
+    if !seconds.is_finite() {
+        return "never".into();
+    }
+    let s = seconds as u64;
+    format!("{}h{:02}m{:02}s", s / 3600, s / 60 % 60, s % 60)
+}
+
+#[derive(Args)]
+pub struct MeasureArgs {
+    /// Presets to time.
+    #[arg(long, value_delimiter = ',', default_value = "paper,lite,fast")]
+    pub presets: Vec<String>,
+    /// Patches per step.
+    #[arg(long, default_value_t = 8)]
+    pub batch: usize,
+    /// Timed steps per preset (after one warm-up step).
+    #[arg(long, default_value_t = 3)]
+    pub steps: u64,
+    #[arg(long, value_enum, default_value_t = ShortLoss::Emd)]
+    pub loss: ShortLoss,
+    #[arg(long, value_enum, default_value_t = LongMode::Train)]
+    pub long: LongMode,
+    #[arg(long, value_enum, default_value_t = Backend::Cpu)]
+    pub backend: Backend,
+    #[command(flatten)]
+    pub data: DataArgs,
+}
+
+/// Median time of each part of a step, per preset.
+pub fn measure(args: MeasureArgs) -> Result<(), String> {
+    let device = args.backend.device()?.autodiff();
+    let (train_meshes, _) = data::split_meshes(&args.data.meshes).map_err(|e| e.to_string())?;
+    let shapes = data::load_training_shapes(&args.data.cache, &train_meshes).map_err(|e| e.to_string())?;
+    println!("| preset | batch | data ms | forward ms | EMD ms | backward+Adam ms | step s | patches/s |");
+    println!("|---|---|---|---|---|---|---|---|");
+    for name in &args.presets {
+        let config = preset(name)?;
+        let mut model = initial_model(&config, None, args.long, &device)?;
+        let mut optimizer = AdamConfig::new().init();
+        let options = LossOptions {
+            short: args.loss,
+            lambda: 10.0,
+            train_long: args.long == LongMode::Train,
+        };
+        let mut rows: Vec<(f64, StepStats, f64)> = Vec::new();
+        for step in 0..=args.steps {
+            let started = Instant::now();
+            let batch = data::draw_batch(&shapes, args.batch, 1000, 1, step);
+            let data_ms = started.elapsed().as_secs_f64() * 1e3;
+            let started = Instant::now();
+            let (next, stats) = train_step(model, &mut optimizer, 1e-4, &batch, options, step, &device);
+            model = next;
+            if step > 0 {
+                rows.push((data_ms, stats, started.elapsed().as_secs_f64()));
+            }
+        }
+        let median = |f: &dyn Fn(&(f64, StepStats, f64)) -> f64| {
+            let mut v: Vec<f64> = rows.iter().map(f).collect();
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let step_s = median(&|r| r.2);
+        println!(
+            "| {name} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.2} | {:.2} |",
+            args.batch,
+            median(&|r| r.0),
+            median(&|r| r.1.forward.as_secs_f64() * 1e3),
+            median(&|r| r.1.emd.as_secs_f64() * 1e3),
+            median(&|r| r.1.backward.as_secs_f64() * 1e3),
+            step_s,
+            args.batch as f64 / step_s
+        );
+    }
+    Ok(())
+}
