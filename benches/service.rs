@@ -69,7 +69,8 @@ fn start_server(extra: &str) -> Server {
 }
 
 fn noisy_cloud(points: usize) -> Vec<u8> {
-    let mesh_path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/train-meshes/pig.off");
+    let mesh_path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/data/train-meshes/pig.off");
     let mesh = TriangleMesh::load(&mesh_path).expect("benchmark mesh");
     let clean = sample_blue_noise(&mesh, points, 1);
     let noisy = add_noise(&clean, NoiseKind::Gaussian, 0.01, 2);
@@ -114,7 +115,14 @@ fn main() {
             tokio::time::sleep(Duration::from_millis(100)).await;
         }
     });
-    println!("server flags: {}", if extra.is_empty() { "(defaults)" } else { &extra });
+    println!(
+        "server flags: {}",
+        if extra.is_empty() {
+            "(defaults)"
+        } else {
+            &extra
+        }
+    );
     println!("| points | concurrency | requests | points/s | p50 s | p99 s |");
     println!("|---|---|---|---|---|---|");
     for &points in &sizes {
@@ -142,7 +150,11 @@ fn main() {
                                 .expect("request");
                             let status = r.status();
                             let bytes = r.bytes().await.expect("body");
-                            assert!(status.is_success(), "{status}: {}", String::from_utf8_lossy(&bytes));
+                            assert!(
+                                status.is_success(),
+                                "{status}: {}",
+                                String::from_utf8_lossy(&bytes)
+                            );
                             out.push(t.elapsed().as_secs_f64());
                         }
                         out

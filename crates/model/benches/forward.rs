@@ -1,13 +1,16 @@
 //! CPU (flex) throughput and peak heap of one score evaluation s(x) for
 //! batches of 1, 8 and 32 patches of 1000 points, per preset.
-//! `cargo bench -p hybridpf-model --bench forward [-- PRESET ...]`
-//! A default filter run takes 4 such steps per patch.
+//! `cargo bench --workspace --features wgpu --bench forward [-- PRESET ...]`
+//! (HYBRIDPF_BENCH_BATCHES=1,8,32 by default). A default filter run takes 4
+//! such steps per patch. Each row is timed with the fused CPU EdgeConv kernel
+//! (the serving path) and with plain tensor ops.
 
 use std::time::Instant;
 
 use burn::prelude::*;
 use burn::tensor::Distribution;
 use hybridpf_model::HybridPfConfig;
+use hybridpf_model::cpu::without_fused;
 use hybridpf_pointcloud::alloc_stats::{CountingAllocator, peak_during};
 
 #[global_allocator]
@@ -25,14 +28,19 @@ fn main() {
     };
     let device = Device::flex();
     println!(
-        "{:<6} {:>5} {:>10} {:>12} {:>12} {:>14}",
-        "preset", "batch", "median s", "patches/s", "peak MiB", "GMAC/patch"
+        "{:<6} {:>5} {:>10} {:>12} {:>12} {:>14} {:>16}",
+        "preset", "batch", "median s", "patches/s", "peak MiB", "GMAC/patch", "tensor-ops s"
     );
+    let batches: Vec<usize> = std::env::var("HYBRIDPF_BENCH_BATCHES")
+        .unwrap_or_else(|_| "1,8,32".into())
+        .split(',')
+        .map(|b| b.trim().parse().expect("HYBRIDPF_BENCH_BATCHES: numbers"))
+        .collect();
     for name in presets {
         let config = HybridPfConfig::preset(name).expect("known preset");
         let model = config.init(&device);
         let gmac = config.inference_macs(1000) as f64 / 1e9;
-        for batch in [1usize, 8, 32] {
+        for &batch in &batches {
             let x = Tensor::<3>::random([batch, 1000, 3], Distribution::Normal(0.0, 0.05), &device);
             let runs = if batch * (gmac.ceil() as usize) > 64 {
                 2
@@ -40,6 +48,7 @@ fn main() {
                 5
             };
             let mut times = Vec::new();
+            let mut plain = Vec::new();
             let mut peak = 0usize;
             for _ in 0..runs {
                 let t = Instant::now();
@@ -47,12 +56,18 @@ fn main() {
                 let (_, grew) = peak_during(|| model.score(x.clone()).into_data());
                 times.push(t.elapsed().as_secs_f64());
                 peak = peak.max(grew);
+                let t = Instant::now();
+                without_fused(|| model.score(x.clone()).into_data());
+                plain.push(t.elapsed().as_secs_f64());
             }
-            times.sort_by(f64::total_cmp);
-            let median = times[times.len() / 2];
+            let median = |v: &mut Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            };
+            let (fused, plain) = (median(&mut times), median(&mut plain));
             println!(
-                "{name:<6} {batch:>5} {median:>10.3} {:>12.2} {:>12.0} {gmac:>14.2}",
-                batch as f64 / median,
+                "{name:<6} {batch:>5} {fused:>10.3} {:>12.2} {:>12.0} {gmac:>14.2} {plain:>16.3}",
+                batch as f64 / fused,
                 peak as f64 / (1 << 20) as f64
             );
         }

@@ -45,8 +45,35 @@ impl EdgeConv {
     ///
     /// The first edge Linear is applied as two per-node projections: with
     /// W = [W_a | W_b], W·[h_i ‖ h_j − h_i] + b = (W_a − W_b)·h_i + b + W_b·h_j,
-    /// so only the second Linear runs per edge.
+    /// so only the second Linear runs per edge. Inference on the CPU takes a
+    /// fused kernel for the per-edge part ([`crate::cpu`]); training and GPUs
+    /// take tensor ops.
     pub fn forward(&self, h: Tensor<3>, neighbours: &Tensor<3, Int>) -> Tensor<3> {
+        let (centre, neighbour) = self.projections(h.clone());
+        let mut node = self.node.forward(h.clone());
+        if self.activation {
+            node = relu(node);
+        }
+        if crate::cpu::fused_available(&h) {
+            return crate::cpu::edge_max(
+                centre,
+                neighbour,
+                neighbours,
+                &self.edge_out,
+                self.activation,
+                node,
+            );
+        }
+        let edges = relu(centre.unsqueeze_dim::<4>(2) + gather_neighbours(neighbour, neighbours));
+        let mut edges = self.edge_out.forward(edges);
+        if self.activation {
+            edges = relu(edges);
+        }
+        edges.max_dim(2).squeeze_dim::<3>(2) + node
+    }
+
+    /// The per-node halves of the first edge Linear: (W_a − W_b)·h_i + b and W_b·h_j.
+    fn projections(&self, h: Tensor<3>) -> (Tensor<3>, Tensor<3>) {
         let c = self.c_in;
         let w = self.edge_in.weight.val(); // [2·c_in, c_out]
         let c_out = w.dims()[1];
@@ -56,7 +83,7 @@ impl EdgeConv {
         // cancels: W_a·h_i + W_b·(h_j − h_i) = (W_a − W_b)·(h_i − m) + W_b·(h_j − m) + W_a·m),
         // which keeps the per-edge sum from cancelling large common terms in f32.
         let mean = h.clone().mean_dim(1); // [B, 1, c_in]
-        let shifted = h.clone() - mean.clone();
+        let shifted = h - mean.clone();
         let mut centre = shifted
             .clone()
             .matmul((w_centre.clone() - w_neighbour.clone()).unsqueeze::<3>())
@@ -65,13 +92,6 @@ impl EdgeConv {
             centre = centre + b.val().reshape([1, 1, c_out]);
         }
         let neighbour = shifted.matmul(w_neighbour.unsqueeze::<3>());
-        let edges = relu(centre.unsqueeze_dim::<4>(2) + gather_neighbours(neighbour, neighbours));
-        let mut edges = self.edge_out.forward(edges);
-        let mut node = self.node.forward(h);
-        if self.activation {
-            edges = relu(edges);
-            node = relu(node);
-        }
-        edges.max_dim(2).squeeze_dim::<3>(2) + node
+        (centre, neighbour)
     }
 }

@@ -4,6 +4,7 @@
 //! backend (burn picks the backend through the `Device`).
 
 pub mod config;
+pub mod cpu;
 pub mod decoder;
 pub mod edgeconv;
 pub mod encoder;

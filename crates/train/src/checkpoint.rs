@@ -138,7 +138,10 @@ impl Run {
         std::fs::write(&tmp, &name).map_err(io(&tmp))?;
         std::fs::rename(&tmp, &latest).map_err(io(&latest))?;
         // Older checkpoints are intermediate: keep only the newest.
-        for entry in std::fs::read_dir(&self.dir).map_err(io(&self.dir))?.flatten() {
+        for entry in std::fs::read_dir(&self.dir)
+            .map_err(io(&self.dir))?
+            .flatten()
+        {
             let file_name = entry.file_name().to_string_lossy().into_owned();
             if file_name.starts_with("step-") && file_name != name {
                 let _ = std::fs::remove_dir_all(entry.path());
@@ -148,7 +151,12 @@ impl Run {
     }
 
     /// Copies a model as the run's best (model and state only).
-    pub fn save_best(&self, model: &HybridPf, state: &RunState, meta: &ModelMeta) -> Result<PathBuf, CheckpointError> {
+    pub fn save_best(
+        &self,
+        model: &HybridPf,
+        state: &RunState,
+        meta: &ModelMeta,
+    ) -> Result<PathBuf, CheckpointError> {
         let folder = self.dir.join("best");
         let tmp = self.dir.join("best.tmp");
         let _ = std::fs::remove_dir_all(&tmp);

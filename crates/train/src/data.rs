@@ -55,12 +55,19 @@ pub fn split_meshes(folder: &Path) -> Result<(Vec<MeshFile>, Vec<MeshFile>), Dat
         .map(|e| e.path())
         .filter(|p| {
             matches!(
-                p.extension().and_then(|e| e.to_str()).map(str::to_ascii_lowercase).as_deref(),
+                p.extension()
+                    .and_then(|e| e.to_str())
+                    .map(str::to_ascii_lowercase)
+                    .as_deref(),
                 Some("off" | "ply" | "obj")
             )
         })
         .map(|path| MeshFile {
-            name: path.file_stem().unwrap_or_default().to_string_lossy().into_owned(),
+            name: path
+                .file_stem()
+                .unwrap_or_default()
+                .to_string_lossy()
+                .into_owned(),
             path,
         })
         .collect();
@@ -103,7 +110,11 @@ pub fn cached_sample(cache: &Path, file: &MeshFile, n: usize) -> Result<Vec<[f64
     let mesh = load_mesh(file)?;
     let points = sample_blue_noise(&mesh, n, SAMPLE_SEED ^ n as u64);
     std::fs::create_dir_all(cache).map_err(|e| err(e.to_string()))?;
-    let bytes: Vec<u8> = points.iter().flatten().flat_map(|v| v.to_le_bytes()).collect();
+    let bytes: Vec<u8> = points
+        .iter()
+        .flatten()
+        .flat_map(|v| v.to_le_bytes())
+        .collect();
     let tmp = path.with_extension("tmp");
     std::fs::write(&tmp, bytes).map_err(|e| err(e.to_string()))?;
     std::fs::rename(&tmp, &path).map_err(|e| err(e.to_string()))?;
@@ -117,7 +128,10 @@ pub struct TrainingShape {
 }
 
 /// Loads (sampling on first use) every training shape at every resolution, in parallel.
-pub fn load_training_shapes(cache: &Path, meshes: &[MeshFile]) -> Result<Vec<TrainingShape>, DataError> {
+pub fn load_training_shapes(
+    cache: &Path,
+    meshes: &[MeshFile],
+) -> Result<Vec<TrainingShape>, DataError> {
     meshes
         .par_iter()
         .map(|file| {
@@ -200,7 +214,11 @@ fn draw_patch(shapes: &[TrainingShape], patch_size: usize, rng: &mut ChaCha8Rng)
     let noisy: Vec<[f32; 3]> = clean
         .iter()
         .map(|p| {
-            let e: [f32; 3] = [rng.sample(StandardNormal), rng.sample(StandardNormal), rng.sample(StandardNormal)];
+            let e: [f32; 3] = [
+                rng.sample(StandardNormal),
+                rng.sample(StandardNormal),
+                rng.sample(StandardNormal),
+            ];
             [0, 1, 2].map(|a| p[a] + SIGMA_H * e[a])
         })
         .collect();
@@ -249,9 +267,21 @@ fn draw_patch(shapes: &[TrainingShape], patch_size: usize, rng: &mut ChaCha8Rng)
 fn random_rotation(rng: &mut ChaCha8Rng) -> [[f32; 3]; 3] {
     let pi = std::f32::consts::PI;
     let [a, b, c]: [f32; 3] = [0, 1, 2].map(|_| rng.random_range(-pi..pi));
-    let rx = [[1.0, 0.0, 0.0], [0.0, a.cos(), -a.sin()], [0.0, a.sin(), a.cos()]];
-    let ry = [[b.cos(), 0.0, b.sin()], [0.0, 1.0, 0.0], [-b.sin(), 0.0, b.cos()]];
-    let rz = [[c.cos(), -c.sin(), 0.0], [c.sin(), c.cos(), 0.0], [0.0, 0.0, 1.0]];
+    let rx = [
+        [1.0, 0.0, 0.0],
+        [0.0, a.cos(), -a.sin()],
+        [0.0, a.sin(), a.cos()],
+    ];
+    let ry = [
+        [b.cos(), 0.0, b.sin()],
+        [0.0, 1.0, 0.0],
+        [-b.sin(), 0.0, b.cos()],
+    ];
+    let rz = [
+        [c.cos(), -c.sin(), 0.0],
+        [c.sin(), c.cos(), 0.0],
+        [0.0, 0.0, 1.0],
+    ];
     mul(rz, mul(ry, rx))
 }
 
@@ -265,7 +295,13 @@ mod tests {
 
     fn grid_shape() -> TrainingShape {
         let cloud: Vec<[f32; 3]> = (0..2500)
-            .map(|i| [(i % 50) as f32 / 50.0 - 0.5, (i / 50) as f32 / 50.0 - 0.5, 0.0])
+            .map(|i| {
+                [
+                    (i % 50) as f32 / 50.0 - 0.5,
+                    (i / 50) as f32 / 50.0 - 0.5,
+                    0.0,
+                ]
+            })
             .collect();
         TrainingShape {
             name: "grid".into(),
@@ -296,10 +332,16 @@ mod tests {
                 .collect();
             let first = ratios[0];
             assert!((0.0..=1.0).contains(&first));
-            assert!(ratios.iter().all(|r| (r - first).abs() < 1e-2), "{ratios:?}");
+            assert!(
+                ratios.iter().all(|r| (r - first).abs() < 1e-2),
+                "{ratios:?}"
+            );
             // Noise of σ_H scaled by at most 1.2: mean offset per coordinate of about 0.8·σ.
             let mean_abs: f32 = (0..600).map(|i| (x0[i] - x1[i]).abs()).sum::<f32>() / 600.0;
-            assert!(mean_abs > 0.5 * 0.8 * SIGMA_H && mean_abs < 1.5 * 1.2 * SIGMA_H, "{mean_abs}");
+            assert!(
+                mean_abs > 0.5 * 0.8 * SIGMA_H && mean_abs < 1.5 * 1.2 * SIGMA_H,
+                "{mean_abs}"
+            );
             // Centred on the seed: the patch's points are near the origin.
             let max_norm = (0..200)
                 .map(|i| (0..3).map(|a| x1[i * 3 + a].powi(2)).sum::<f32>().sqrt())
@@ -324,10 +366,15 @@ mod tests {
 
     #[test]
     fn the_validation_meshes_exist_and_are_held_aside() {
-        let folder = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/train-meshes");
+        let folder =
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/train-meshes");
         let (train, val) = split_meshes(&folder).unwrap();
         assert_eq!(val.len(), VALIDATION_MESHES.len());
-        assert!(train.iter().all(|m| !VALIDATION_MESHES.contains(&m.name.as_str())));
+        assert!(
+            train
+                .iter()
+                .all(|m| !VALIDATION_MESHES.contains(&m.name.as_str()))
+        );
         assert!(train.len() >= 30);
     }
 }

@@ -25,8 +25,10 @@ pub fn assignment(a: &[[f32; 3]], b: &[[f32; 3]]) -> Vec<usize> {
 /// The assignment and the dual variables that prove it optimal.
 pub struct Solution {
     pub col_for_row: Vec<usize>,
+    #[allow(dead_code)] // read by the optimality certificate in the tests
     /// Row and column potentials: u_i + v_j ≤ c_ij everywhere, with equality on the assignment.
     pub u: Vec<f64>,
+    #[allow(dead_code)]
     pub v: Vec<f64>,
 }
 
@@ -51,14 +53,21 @@ pub fn solve(cost: &[f64], n: usize) -> Solution {
     // searches below only run for the rows left over — on point sets most
     // rows are settled here.
     for j in 0..n {
-        v[j] = (0..n).map(|i| cost[i * n + j]).fold(f64::INFINITY, f64::min);
+        v[j] = (0..n)
+            .map(|i| cost[i * n + j])
+            .fold(f64::INFINITY, f64::min);
     }
     for i in 0..n {
         let row = &cost[i * n..(i + 1) * n];
         let (mut best, mut at) = (f64::INFINITY, NONE);
         for j in 0..n {
             let reduced = row[j] - v[j];
-            if reduced < best || (reduced == best && row_for_col[j] == NONE && at != NONE && row_for_col[at] != NONE) {
+            if reduced < best
+                || (reduced == best
+                    && row_for_col[j] == NONE
+                    && at != NONE
+                    && row_for_col[at] != NONE)
+            {
                 best = reduced;
                 at = j;
             }
@@ -136,21 +145,6 @@ pub fn solve(cost: &[f64], n: usize) -> Solution {
     Solution { col_for_row, u, v }
 }
 
-/// Mean matched distance for an assignment.
-pub fn mean_matched_distance(a: &[[f32; 3]], b: &[[f32; 3]], matching: &[usize]) -> f64 {
-    let sum: f64 = a
-        .iter()
-        .zip(matching)
-        .map(|(p, &j)| {
-            (0..3)
-                .map(|k| (p[k] as f64 - b[j][k] as f64).powi(2))
-                .sum::<f64>()
-                .sqrt()
-        })
-        .sum();
-    sum / a.len().max(1) as f64
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -158,9 +152,25 @@ mod tests {
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
 
+    /// Mean matched distance for an assignment.
+    fn mean_matched_distance(a: &[[f32; 3]], b: &[[f32; 3]], matching: &[usize]) -> f64 {
+        let sum: f64 = a
+            .iter()
+            .zip(matching)
+            .map(|(p, &j)| {
+                (0..3)
+                    .map(|k| (p[k] as f64 - b[j][k] as f64).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            })
+            .sum();
+        sum / a.len().max(1) as f64
+    }
+
     fn is_permutation(m: &[usize]) -> bool {
         let mut seen = vec![false; m.len()];
-        m.iter().all(|&j| j < m.len() && !std::mem::replace(&mut seen[j], true))
+        m.iter()
+            .all(|&j| j < m.len() && !std::mem::replace(&mut seen[j], true))
     }
 
     /// Feasible duals with equality on the assignment prove optimality (LP duality).
@@ -170,10 +180,16 @@ mod tests {
         let tol = 1e-9 * scale * n as f64;
         for i in 0..n {
             for j in 0..n {
-                assert!(s.u[i] + s.v[j] <= cost[i * n + j] + tol, "dual infeasible at {i},{j}");
+                assert!(
+                    s.u[i] + s.v[j] <= cost[i * n + j] + tol,
+                    "dual infeasible at {i},{j}"
+                );
             }
             let j = s.col_for_row[i];
-            assert!((s.u[i] + s.v[j] - cost[i * n + j]).abs() <= tol, "slack on the match of {i}");
+            assert!(
+                (s.u[i] + s.v[j] - cost[i * n + j]).abs() <= tol,
+                "slack on the match of {i}"
+            );
         }
     }
 
@@ -214,7 +230,13 @@ mod tests {
         let mut rng = ChaCha8Rng::seed_from_u64(7);
         let n = 400;
         let clean: Vec<[f32; 3]> = (0..n)
-            .map(|_| [rng.random_range(-0.2..0.2), rng.random_range(-0.2..0.2), 0.0])
+            .map(|_| {
+                [
+                    rng.random_range(-0.2..0.2),
+                    rng.random_range(-0.2..0.2),
+                    0.0,
+                ]
+            })
             .collect();
         let noisy: Vec<[f32; 3]> = clean
             .iter()
@@ -223,7 +245,9 @@ mod tests {
         let mut cost = vec![0.0; n * n];
         for i in 0..n {
             for j in 0..n {
-                let d: f64 = (0..3).map(|k| (noisy[i][k] as f64 - clean[j][k] as f64).powi(2)).sum();
+                let d: f64 = (0..3)
+                    .map(|k| (noisy[i][k] as f64 - clean[j][k] as f64).powi(2))
+                    .sum();
                 cost[i * n + j] = d.sqrt();
             }
         }
@@ -241,7 +265,9 @@ mod tests {
 
     #[test]
     fn identical_sets_match_themselves() {
-        let pts: Vec<[f32; 3]> = (0..50).map(|i| [i as f32, (i * i) as f32 * 0.01, 0.0]).collect();
+        let pts: Vec<[f32; 3]> = (0..50)
+            .map(|i| [i as f32, (i * i) as f32 * 0.01, 0.0])
+            .collect();
         let m = assignment(&pts, &pts);
         assert_eq!(m, (0..50).collect::<Vec<_>>());
         assert_eq!(mean_matched_distance(&pts, &pts, &m), 0.0);

@@ -16,7 +16,11 @@ use hybridpf_engine::PatchConfig;
 use hybridpf_pointcloud::noise::NoiseKind;
 
 #[derive(Parser)]
-#[command(name = "hybridpf-train", version, about = "Train and validate HybridPF")]
+#[command(
+    name = "hybridpf-train",
+    version,
+    about = "Train and validate HybridPF"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -38,10 +42,18 @@ enum Command {
 #[derive(Args, Clone, Debug)]
 pub struct DataArgs {
     /// Folder of training meshes (OFF, PLY, OBJ).
-    #[arg(long, env = "HYBRIDPF_TRAIN_MESHES", default_value = "../shared/data/train-meshes")]
+    #[arg(
+        long,
+        env = "HYBRIDPF_TRAIN_MESHES",
+        default_value = "../shared/data/train-meshes"
+    )]
     pub meshes: PathBuf,
     /// Cache of sampled clouds (never committed).
-    #[arg(long, env = "HYBRIDPF_TRAIN_CACHE", default_value = "target/train-cache")]
+    #[arg(
+        long,
+        env = "HYBRIDPF_TRAIN_CACHE",
+        default_value = "target/train-cache"
+    )]
     pub cache: PathBuf,
 }
 
@@ -49,13 +61,27 @@ pub struct DataArgs {
 #[derive(Args, Clone, Debug)]
 pub struct ValidationArgs {
     /// Cloud sizes to validate at.
-    #[arg(long = "val-points", env = "HYBRIDPF_VAL_POINTS", value_delimiter = ',', default_value = "10000")]
+    #[arg(
+        long = "val-points",
+        env = "HYBRIDPF_VAL_POINTS",
+        value_delimiter = ',',
+        default_value = "10000"
+    )]
     pub val_points: Vec<usize>,
     /// Noise levels (fractions of the bounding-sphere radius).
-    #[arg(long = "val-levels", env = "HYBRIDPF_VAL_LEVELS", value_delimiter = ',', default_value = "0.01,0.02,0.03")]
+    #[arg(
+        long = "val-levels",
+        env = "HYBRIDPF_VAL_LEVELS",
+        value_delimiter = ',',
+        default_value = "0.01,0.02,0.03"
+    )]
     pub val_levels: Vec<f64>,
     /// Noise model.
-    #[arg(long = "val-noise", env = "HYBRIDPF_VAL_NOISE", default_value = "gaussian")]
+    #[arg(
+        long = "val-noise",
+        env = "HYBRIDPF_VAL_NOISE",
+        default_value = "gaussian"
+    )]
     pub val_noise: NoiseKind,
     /// How many of the held-out meshes to use (all by default).
     #[arg(long = "val-meshes", env = "HYBRIDPF_VAL_MESHES")]
@@ -131,7 +157,11 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
         "validating {} ({}) on {}",
         args.model.display(),
         meta.config.preset,
-        held_out.iter().map(|m| m.name.as_str()).collect::<Vec<_>>().join(", ")
+        held_out
+            .iter()
+            .map(|m| m.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
     );
     let mut lines = Vec::new();
     let results = validate::validate(
@@ -143,16 +173,28 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
         &mut |r| {
             eprintln!(
                 "{} {} {} {:.1}%: CD {:.2} → {:.2}, P2M {:.2} → {:.2} ({:.1} s)",
-                r.mesh, r.points, r.noise, r.level * 100.0, r.noisy_cd, r.cd, r.noisy_p2m, r.p2m, r.seconds
+                r.mesh,
+                r.points,
+                r.noise,
+                r.level * 100.0,
+                r.noisy_cd,
+                r.cd,
+                r.noisy_p2m,
+                r.p2m,
+                r.seconds
             );
             lines.push(serde_json::to_string(r).expect("serialisable"));
         },
     )
     .map_err(|e| e.to_string())?;
     if let Some(path) = &args.json {
-        std::fs::write(path, lines.join("\n") + "\n").map_err(|e| format!("{}: {e}", path.display()))?;
+        std::fs::write(path, lines.join("\n") + "\n")
+            .map_err(|e| format!("{}: {e}", path.display()))?;
     }
-    print!("{}", validate::markdown_table(&validate::summarise(&results)));
+    print!(
+        "{}",
+        validate::markdown_table(&validate::summarise(&results))
+    );
     Ok(())
 }
 

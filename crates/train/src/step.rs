@@ -25,7 +25,9 @@ const LONG_LOSS_POINTS: usize = 128;
 /// StraightPCF's `dsm_sigma` divisor of L_L.
 const LONG_LOSS_SCALE: f32 = 0.01;
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize)]
+#[derive(
+    Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize, serde::Deserialize,
+)]
 #[serde(rename_all = "snake_case")]
 pub enum ShortLoss {
     /// Exact earth mover's distance (HybridPF).
@@ -136,7 +138,8 @@ pub fn train_step(
 
 /// For every patch, x1 reordered by the optimal matching to the prediction.
 fn matched_targets(predicted: &[f32], clean: &[f32], n: usize) -> Vec<f32> {
-    let points = |v: &[f32]| -> Vec<[f32; 3]> { v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() };
+    let points =
+        |v: &[f32]| -> Vec<[f32; 3]> { v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() };
     predicted
         .par_chunks(n * 3)
         .zip(clean.par_chunks(n * 3))

@@ -92,8 +92,12 @@ pub struct TrainArgs {
 }
 
 fn preset(name: &str) -> Result<HybridPfConfig, String> {
-    HybridPfConfig::preset(name)
-        .ok_or_else(|| format!("unknown preset '{name}' ({})", HybridPfConfig::PRESETS.join(", ")))
+    HybridPfConfig::preset(name).ok_or_else(|| {
+        format!(
+            "unknown preset '{name}' ({})",
+            HybridPfConfig::PRESETS.join(", ")
+        )
+    })
 }
 
 /// A fresh model, its LongModule optionally warm-started and frozen.
@@ -149,7 +153,8 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
     let session_started = Instant::now();
     let device = args.backend.device()?.autodiff();
     let run = Run::new(&args.run);
-    let (train_meshes, mut held_out) = data::split_meshes(&args.data.meshes).map_err(|e| e.to_string())?;
+    let (train_meshes, mut held_out) =
+        data::split_meshes(&args.data.meshes).map_err(|e| e.to_string())?;
     if let Some(k) = args.validation.val_meshes {
         held_out.truncate(k);
     }
@@ -157,10 +162,20 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
     let optimizer = AdamConfig::new().init();
     let (config, mut model, mut optimizer, mut state) = if args.resume {
         let config = run.config().map_err(|e| e.to_string())?;
-        let (model, optimizer, state) = run.resume(optimizer, &device).map_err(|e| e.to_string())?;
-        let long = if config.train_long { LongMode::Train } else { LongMode::Freeze };
+        let (model, optimizer, state) =
+            run.resume(optimizer, &device).map_err(|e| e.to_string())?;
+        let long = if config.train_long {
+            LongMode::Train
+        } else {
+            LongMode::Freeze
+        };
         eprintln!("resuming {} at step {}", args.run.display(), state.step);
-        (config.clone(), apply_long_mode(model.train(), long), optimizer, state)
+        (
+            config.clone(),
+            apply_long_mode(model.train(), long),
+            optimizer,
+            state,
+        )
     } else {
         if run.exists() {
             return Err(format!(
@@ -197,9 +212,15 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 config.loss,
                 config.lambda,
                 config.lr,
-                if config.train_long { "trained" } else { "frozen" },
+                if config.train_long {
+                    "trained"
+                } else {
+                    "frozen"
+                },
                 match &config.init_long {
-                    Some(p) => format!(", warm-started from StraightPCF's published VelocityModule ({p}, MIT)"),
+                    Some(p) => format!(
+                        ", warm-started from StraightPCF's published VelocityModule ({p}, MIT)"
+                    ),
                     None => String::new(),
                 }
             ),
@@ -212,13 +233,28 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         data::load_training_shapes(&args.data.cache, &train_meshes).map_err(|e| e.to_string())?,
     );
     eprintln!(
-        "{} training shapes × {} resolutions loaded in {:.1} s; validation on {}",
+        "{} training shapes × {} resolutions loaded in {:.1} s ({}); validation on {}",
         shapes.len(),
         data::RESOLUTIONS.len(),
         data_started.elapsed().as_secs_f64(),
-        held_out.iter().map(|m| m.name.as_str()).collect::<Vec<_>>().join(", ")
+        shapes
+            .iter()
+            .map(|s| s.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", "),
+        held_out
+            .iter()
+            .map(|m| m.name.as_str())
+            .collect::<Vec<_>>()
+            .join(", ")
     );
-    let batches = spawn_producer(shapes, config.batch, config.patch_size, config.seed, state.step);
+    let batches = spawn_producer(
+        shapes,
+        config.batch,
+        config.patch_size,
+        config.seed,
+        state.step,
+    );
     let options = LossOptions {
         short: config.loss,
         lambda: config.lambda,
@@ -236,20 +272,21 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
     let mut window: Vec<StepStats> = Vec::new();
     let mut data_wait = Duration::ZERO;
     let mut data_made = Duration::ZERO;
-    let validate_now = |model: &HybridPf, state: &RunState| -> Result<Vec<ValidationResult>, String> {
-        let plain = model.valid();
-        validate::validate(
-            &plain,
-            &device.clone().inner(),
-            &held_out,
-            &args.data.cache,
-            &args.validation.plan(),
-            &mut |r| {
-                let _ = run.log(&serde_json::json!({"validation": r, "step": state.step}));
-            },
-        )
-        .map_err(|e| e.to_string())
-    };
+    let validate_now =
+        |model: &HybridPf, state: &RunState| -> Result<Vec<ValidationResult>, String> {
+            let plain = model.valid();
+            validate::validate(
+                &plain,
+                &device.clone().inner(),
+                &held_out,
+                &args.data.cache,
+                &args.validation.plan(),
+                &mut |r| {
+                    let _ = run.log(&serde_json::json!({"validation": r, "step": state.step}));
+                },
+            )
+            .map_err(|e| e.to_string())
+        };
     let record_validation = |model: &HybridPf, state: &mut RunState| -> Result<(), String> {
         bar.set_message("validating");
         let results = validate_now(model, state)?;
@@ -257,10 +294,15 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         let mean_cd = summaries.iter().map(|s| s.cd).sum::<f64>() / summaries.len().max(1) as f64;
         run.log(&serde_json::json!({"step": state.step, "validation_summary": summaries, "mean_cd": mean_cd}))
             .map_err(|e| e.to_string())?;
-        bar.println(format!("step {}: validation\n{}", state.step, validate::markdown_table(&summaries)));
+        bar.println(format!(
+            "step {}: validation\n{}",
+            state.step,
+            validate::markdown_table(&summaries)
+        ));
         if state.best_cd.is_none_or(|(best, _)| mean_cd < best) {
             state.best_cd = Some((mean_cd, state.step));
-            run.save_best(model, state, &meta(state)).map_err(|e| e.to_string())?;
+            run.save_best(model, state, &meta(state))
+                .map_err(|e| e.to_string())?;
         }
         Ok(())
     };
@@ -276,16 +318,30 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             break;
         }
         let waited = Instant::now();
-        let (batch, made) = batches.recv().map_err(|_| "the batch producer stopped".to_string())?;
+        let (batch, made) = batches
+            .recv()
+            .map_err(|_| "the batch producer stopped".to_string())?;
         data_wait += waited.elapsed();
         data_made += made;
         let step_started = Instant::now();
-        let (next, stats) = train_step(model, &mut optimizer, config.lr, &batch, options, state.step, &device);
+        let (next, stats) = train_step(
+            model,
+            &mut optimizer,
+            config.lr,
+            &batch,
+            options,
+            state.step,
+            &device,
+        );
         model = next;
         state.step += 1;
-        state.train_seconds += step_started.elapsed().as_secs_f64() + waited.elapsed().as_secs_f64();
+        state.train_seconds +=
+            step_started.elapsed().as_secs_f64() + waited.elapsed().as_secs_f64();
         if !stats.loss.is_finite() {
-            return Err(format!("the loss became {} at step {}", stats.loss, state.step));
+            return Err(format!(
+                "the loss became {} at step {}",
+                stats.loss, state.step
+            ));
         }
         window.push(stats);
         bar.set_position(state.step);
@@ -326,12 +382,15 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             record_validation(&model, &mut state)?;
         }
         if last_checkpoint.elapsed().as_secs_f64() >= args.checkpoint_minutes * 60.0 {
-            run.save(&model, &optimizer, &state, &meta(&state)).map_err(|e| e.to_string())?;
+            run.save(&model, &optimizer, &state, &meta(&state))
+                .map_err(|e| e.to_string())?;
             last_checkpoint = Instant::now();
         }
     }
     bar.finish_and_clear();
-    let folder = run.save(&model, &optimizer, &state, &meta(&state)).map_err(|e| e.to_string())?;
+    let folder = run
+        .save(&model, &optimizer, &state, &meta(&state))
+        .map_err(|e| e.to_string())?;
     eprintln!(
         "stopped at step {} because {reason}; checkpoint {} ({:.1} min of training in all)",
         state.step,
@@ -340,7 +399,8 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
     );
     if !args.no_final_validation && !stop.load(Ordering::Relaxed) {
         record_validation(&model, &mut state)?;
-        run.save(&model, &optimizer, &state, &meta(&state)).map_err(|e| e.to_string())?;
+        run.save(&model, &optimizer, &state, &meta(&state))
+            .map_err(|e| e.to_string())?;
     }
     Ok(())
 }
@@ -378,8 +438,11 @@ pub struct MeasureArgs {
 pub fn measure(args: MeasureArgs) -> Result<(), String> {
     let device = args.backend.device()?.autodiff();
     let (train_meshes, _) = data::split_meshes(&args.data.meshes).map_err(|e| e.to_string())?;
-    let shapes = data::load_training_shapes(&args.data.cache, &train_meshes).map_err(|e| e.to_string())?;
-    println!("| preset | batch | data ms | forward ms | EMD ms | backward+Adam ms | step s | patches/s |");
+    let shapes =
+        data::load_training_shapes(&args.data.cache, &train_meshes).map_err(|e| e.to_string())?;
+    println!(
+        "| preset | batch | data ms | forward ms | EMD ms | backward+Adam ms | step s | patches/s |"
+    );
     println!("|---|---|---|---|---|---|---|---|");
     for name in &args.presets {
         let config = preset(name)?;
@@ -396,7 +459,8 @@ pub fn measure(args: MeasureArgs) -> Result<(), String> {
             let batch = data::draw_batch(&shapes, args.batch, 1000, 1, step);
             let data_ms = started.elapsed().as_secs_f64() * 1e3;
             let started = Instant::now();
-            let (next, stats) = train_step(model, &mut optimizer, 1e-4, &batch, options, step, &device);
+            let (next, stats) =
+                train_step(model, &mut optimizer, 1e-4, &batch, options, step, &device);
             model = next;
             if step > 0 {
                 rows.push((data_ms, stats, started.elapsed().as_secs_f64()));

@@ -5,12 +5,12 @@
 use std::path::Path;
 use std::time::Instant;
 
+use burn::prelude::*;
 use hybridpf_engine::{ModelDenoiser, PatchConfig, filter_positions};
 use hybridpf_model::{HybridPf, StepSchedule};
 use hybridpf_pointcloud::metrics::{chamfer_distance, point_to_mesh};
 use hybridpf_pointcloud::noise::{NoiseKind, add_noise};
 use hybridpf_pointcloud::noise_level::estimate_noise_level;
-use burn::prelude::*;
 
 use crate::data::{DataError, MeshFile, cached_sample, load_mesh};
 

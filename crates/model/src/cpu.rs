@@ -1,0 +1,183 @@
+//! A fused CPU kernel for EdgeConv's per-edge part at inference.
+//!
+//! With tensor ops the edge tensor [B, N, k, C] is materialised three times
+//! (gather, add + ReLU, Linear) and reduced once, and flex's gather and
+//! broadcast add run memory-bound (~1 GB/s here). This kernel walks a few
+//! points at a time instead: gather their neighbours' projections, add the
+//! centre projection, ReLU, multiply by the second edge Linear with a GEMM
+//! micro-kernel, take the maximum per point and add the self branch — every
+//! edge row stays in cache. Only used without autodiff on the CPU device;
+//! training and GPUs keep the tensor ops (same results to float rounding,
+//! tested).
+
+use std::cell::Cell;
+
+use burn::nn::Linear;
+use burn::prelude::*;
+use rayon::prelude::*;
+
+/// Points per GEMM tile: k·POINTS rows keep the tile in L2 and the GEMM efficient.
+const POINTS: usize = 8;
+
+thread_local! {
+    static FUSED: Cell<bool> = const { Cell::new(true) };
+}
+
+/// Runs `f` with the fused kernel switched off on this thread (tests and benchmarks compare both).
+pub fn without_fused<T>(f: impl FnOnce() -> T) -> T {
+    let before = FUSED.with(|c| c.replace(false));
+    let out = f();
+    FUSED.with(|c| c.set(before));
+    out
+}
+
+/// Whether `h`'s layer can take the fused kernel: plain (no autodiff) tensors on the CPU device.
+pub fn fused_available(h: &Tensor<3>) -> bool {
+    FUSED.with(Cell::get) && !h.is_autodiff() && h.device() == Device::flex()
+}
+
+fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("float32 values")
+}
+
+/// max_j act(W₂·ReLU(centre_i + neighbour_j) + b₂) + node_i for every point i,
+/// j over its `neighbours` row. `centre`, `neighbour`, `node`: [B, N, C];
+/// `neighbours`: [B, N, k] indices into each patch.
+pub fn edge_max(
+    centre: Tensor<3>,
+    neighbour: Tensor<3>,
+    neighbours: &Tensor<3, Int>,
+    edge_out: &Linear,
+    activation: bool,
+    node: Tensor<3>,
+) -> Tensor<3> {
+    let [b, n, c] = centre.dims();
+    let k = neighbours.dims()[2];
+    let device = centre.device();
+    let centre = floats(centre);
+    let neighbour = floats(neighbour);
+    let node = floats(node);
+    let idx: Vec<i64> = neighbours
+        .to_data()
+        .convert::<i64>()
+        .try_into_vec::<i64>()
+        .expect("integer indices");
+    let weight = floats(edge_out.weight.val()); // [C_in = C, C_out = C], row-major
+    assert_eq!(weight.len(), c * c, "the second edge Linear is square");
+    let bias = edge_out
+        .bias
+        .as_ref()
+        .map(|b| floats(b.val()))
+        .unwrap_or_else(|| vec![0.0; c]);
+
+    let mut out = vec![0.0f32; b * n * c];
+    out.par_chunks_mut(POINTS * c).enumerate().for_each_init(
+        || (vec![0.0f32; POINTS * k * c], vec![0.0f32; POINTS * k * c]),
+        |(edges, product), (chunk, out)| {
+            let first = chunk * POINTS;
+            let points = out.len() / c;
+            for p in 0..points {
+                let i = first + p;
+                let patch = i / n;
+                let ci = &centre[i * c..(i + 1) * c];
+                for slot in 0..k {
+                    let j = patch * n + idx[i * k + slot] as usize;
+                    let nj = &neighbour[j * c..(j + 1) * c];
+                    let row = &mut edges[(p * k + slot) * c..(p * k + slot + 1) * c];
+                    for ((e, a), b) in row.iter_mut().zip(ci).zip(nj) {
+                        *e = (a + b).max(0.0);
+                    }
+                }
+            }
+            let rows = points * k;
+            // SAFETY: `edges` and `product` hold `rows × c` floats, `weight`
+            // `c × c`, all row-major (column stride 1, row stride c), and the
+            // three do not overlap.
+            unsafe {
+                gemm::gemm(
+                    rows,
+                    c,
+                    c,
+                    product.as_mut_ptr(),
+                    1,
+                    c as isize,
+                    false,
+                    edges.as_ptr(),
+                    1,
+                    c as isize,
+                    weight.as_ptr(),
+                    1,
+                    c as isize,
+                    0.0,
+                    1.0,
+                    false,
+                    false,
+                    false,
+                    gemm::Parallelism::None,
+                );
+            }
+            for p in 0..points {
+                let i = first + p;
+                let o = &mut out[p * c..(p + 1) * c];
+                o.fill(f32::NEG_INFINITY);
+                for slot in 0..k {
+                    let row = &product[(p * k + slot) * c..(p * k + slot + 1) * c];
+                    for (m, v) in o.iter_mut().zip(row) {
+                        *m = m.max(*v);
+                    }
+                }
+                // The bias and the (monotone) activation commute with the maximum.
+                for ((m, bias), self_branch) in
+                    o.iter_mut().zip(&bias).zip(&node[i * c..(i + 1) * c])
+                {
+                    let edge = *m + bias;
+                    *m = if activation { edge.max(0.0) } else { edge } + self_branch;
+                }
+            }
+        },
+    );
+    Tensor::from_data(TensorData::new(out, [b, n, c]), &device)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::HybridPfConfig;
+    use burn::tensor::Distribution;
+
+    #[test]
+    fn the_fused_kernel_matches_the_tensor_ops() {
+        let device = Device::flex();
+        for config in [HybridPfConfig::fast(), HybridPfConfig::lite()] {
+            let model = config.init(&device);
+            let x = Tensor::<3>::random([3, 200, 3], Distribution::Normal(0.0, 0.1), &device);
+            let fused = floats(model.score(x.clone()));
+            let plain = floats(without_fused(|| model.score(x)));
+            let scale = plain.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+            let worst = fused
+                .iter()
+                .zip(&plain)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst <= 1e-5 * scale.max(1.0), "{worst} (scale {scale})");
+        }
+    }
+
+    #[test]
+    fn autodiff_tensors_keep_the_tensor_ops() {
+        let device = Device::flex().autodiff();
+        let h = Tensor::<3>::zeros([1, 4, 3], &device);
+        assert!(!fused_available(&h));
+        assert!(fused_available(&Tensor::<3>::zeros(
+            [1, 4, 3],
+            &Device::flex()
+        )));
+        assert!(!without_fused(|| fused_available(&Tensor::<3>::zeros(
+            [1, 4, 3],
+            &Device::flex()
+        ))));
+    }
+}
