@@ -321,7 +321,8 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         let (batch, made) = batches
             .recv()
             .map_err(|_| "the batch producer stopped".to_string())?;
-        data_wait += waited.elapsed();
+        let wait = waited.elapsed();
+        data_wait += wait;
         data_made += made;
         let step_started = Instant::now();
         let (next, stats) = train_step(
@@ -335,8 +336,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         );
         model = next;
         state.step += 1;
-        state.train_seconds +=
-            step_started.elapsed().as_secs_f64() + waited.elapsed().as_secs_f64();
+        state.train_seconds += (wait + step_started.elapsed()).as_secs_f64();
         if !stats.loss.is_finite() {
             return Err(format!(
                 "the loss became {} at step {}",

@@ -1,0 +1,160 @@
+//! The training binary end to end on a tiny problem: train, stop, resume,
+//! validate, and the files a run leaves behind.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn shared_meshes() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/train-meshes")
+}
+
+/// Two training meshes and one held-out mesh, linked into a folder of their own.
+fn mesh_folder(dir: &Path) -> PathBuf {
+    let folder = dir.join("meshes");
+    std::fs::create_dir_all(&folder).unwrap();
+    for name in ["cube-meshed.off", "sphere966.off", "cactus.off"] {
+        std::fs::copy(shared_meshes().join(name), folder.join(name)).unwrap();
+    }
+    folder
+}
+
+fn train(dir: &Path, extra: &[&str]) -> std::process::Output {
+    let meshes = mesh_folder(dir);
+    Command::new(env!("CARGO_BIN_EXE_hybridpf-train"))
+        .arg("train")
+        .args(["--run", dir.join("run").to_str().unwrap()])
+        .args(["--meshes", meshes.to_str().unwrap()])
+        .args(["--cache", dir.join("cache").to_str().unwrap()])
+        .args([
+            "--preset",
+            "fast",
+            "--batch",
+            "2",
+            "--patch-size",
+            "64",
+            "--log-every",
+            "1",
+        ])
+        .args([
+            "--val-points",
+            "10000",
+            "--val-levels",
+            "0.02",
+            "--val-patch-size",
+            "500",
+        ])
+        .args(["--val-coverage", "1", "--val-iterations", "1"])
+        .args(extra)
+        .output()
+        .expect("run hybridpf-train")
+}
+
+fn log_lines(dir: &Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(dir.join("run/log.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+#[test]
+fn a_run_trains_stops_resumes_and_validates() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = train(dir.path(), &["--steps", "2", "--no-final-validation"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let latest = std::fs::read_to_string(dir.path().join("run/latest")).unwrap();
+    assert_eq!(latest.trim(), "step-0000002");
+    for file in ["model.bpk", "model.json", "optimizer.bpk", "state.json"] {
+        assert!(
+            dir.path()
+                .join("run")
+                .join(latest.trim())
+                .join(file)
+                .exists(),
+            "{file}"
+        );
+    }
+    let steps: Vec<u64> = log_lines(dir.path())
+        .iter()
+        .filter_map(|l| l["step"].as_u64().filter(|_| l.get("loss").is_some()))
+        .collect();
+    assert_eq!(steps, vec![1, 2]);
+
+    // A second start without --resume refuses to overwrite the run.
+    let again = train(dir.path(), &["--steps", "2"]);
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--resume"));
+
+    // Resuming continues the step count, then validates on the held-out mesh.
+    let out = train(dir.path(), &["--resume", "--steps", "3"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("resuming") && stderr.contains("step 2"),
+        "{stderr}"
+    );
+    let lines = log_lines(dir.path());
+    let steps: Vec<u64> = lines
+        .iter()
+        .filter_map(|l| l["step"].as_u64().filter(|_| l.get("loss").is_some()))
+        .collect();
+    assert_eq!(steps, vec![1, 2, 3]);
+    let validation = lines
+        .iter()
+        .find_map(|l| l.get("validation"))
+        .expect("a validation cell in the log");
+    assert_eq!(validation["mesh"], "cactus");
+    assert_eq!(validation["points"], 10000);
+    assert!(validation["noisy_cd"].as_f64().unwrap() > 0.0);
+    assert!(validation["cd"].as_f64().unwrap().is_finite());
+    let state: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("run/best/state.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(state["step"], 3);
+    // The saved model is a proper record: it loads and says where it came from.
+    let meta: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.path().join("run/best/model.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(meta["placeholder"], false);
+    assert!(meta["provenance"].as_str().unwrap().contains("3 steps"));
+}
+
+#[test]
+fn measure_prints_a_row_per_preset() {
+    let dir = tempfile::tempdir().unwrap();
+    let meshes = mesh_folder(dir.path());
+    let out = Command::new(env!("CARGO_BIN_EXE_hybridpf-train"))
+        .args([
+            "measure",
+            "--presets",
+            "fast",
+            "--batch",
+            "1",
+            "--steps",
+            "1",
+        ])
+        .args(["--meshes", meshes.to_str().unwrap()])
+        .args(["--cache", dir.path().join("cache").to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.lines().any(|l| l.starts_with("| fast | 1 |")),
+        "{stdout}"
+    );
+}
