@@ -22,6 +22,21 @@ pub fn assignment(a: &[[f32; 3]], b: &[[f32; 3]]) -> Vec<usize> {
     solve(&cost, n).col_for_row
 }
 
+/// The EMD itself: the mean matched distance of the optimal bijection.
+pub fn distance(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
+    let matching = assignment(a, b);
+    a.iter()
+        .zip(&matching)
+        .map(|(p, &j)| {
+            (0..3)
+                .map(|k| (p[k] as f64 - b[j][k] as f64).powi(2))
+                .sum::<f64>()
+                .sqrt()
+        })
+        .sum::<f64>()
+        / a.len().max(1) as f64
+}
+
 /// The assignment and the dual variables that prove it optimal.
 pub struct Solution {
     pub col_for_row: Vec<usize>,
@@ -255,6 +270,8 @@ mod tests {
         assert_certified(&cost, n, &s);
         let m = assignment(&noisy, &clean);
         assert_eq!(m, s.col_for_row);
+        let optimum: f64 = (0..n).map(|i| cost[i * n + m[i]]).sum::<f64>() / n as f64;
+        assert!((distance(&noisy, &clean) - optimum).abs() < 1e-9);
         // The optimum is never worse than the index pairing it could have kept.
         let identity: Vec<usize> = (0..n).collect();
         assert!(

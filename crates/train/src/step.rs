@@ -50,6 +50,8 @@ pub struct LossOptions {
 pub struct StepStats {
     pub loss: f64,
     pub short_loss: f64,
+    /// EMD of the step's input x_t to x1 (what L_S^EMD would be with s = 0); EMD loss only.
+    pub input_emd: f64,
     pub long_loss: f64,
     #[serde(serialize_with = "ms")]
     pub forward: Duration,
@@ -92,7 +94,9 @@ pub fn train_step(
                 .into_data()
                 .try_to_vec::<f32>()
                 .expect("float32 predictions");
-            let target = matched_targets(&values, &batch.clean, n);
+            let (target, input_emd) =
+                matched_targets(&values, &batch.interpolated, &batch.clean, n);
+            stats.input_emd = input_emd;
             stats.emd = started.elapsed();
             let d2 = (predicted - tensor(&target)).powf_scalar(2.0).sum_dim(2);
             (d2 + 1e-12).sqrt().mean()
@@ -136,17 +140,29 @@ pub fn train_step(
     (model, stats)
 }
 
-/// For every patch, x1 reordered by the optimal matching to the prediction.
-fn matched_targets(predicted: &[f32], clean: &[f32], n: usize) -> Vec<f32> {
+/// For every patch, x1 reordered by the optimal matching to the prediction;
+/// and the mean EMD of x_t to x1 over the batch.
+fn matched_targets(
+    predicted: &[f32],
+    interpolated: &[f32],
+    clean: &[f32],
+    n: usize,
+) -> (Vec<f32>, f64) {
     let points =
         |v: &[f32]| -> Vec<[f32; 3]> { v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() };
-    predicted
+    let per_patch: Vec<(Vec<f32>, f64)> = predicted
         .par_chunks(n * 3)
         .zip(clean.par_chunks(n * 3))
-        .flat_map_iter(|(pred, x1)| {
-            let (pred, x1) = (points(pred), points(x1));
-            let matching = emd::assignment(&pred, &x1);
-            matching.into_iter().flat_map(move |j| x1[j])
+        .zip(interpolated.par_chunks(n * 3))
+        .map(|((pred, x1), xt)| {
+            let (pred, x1, xt) = (points(pred), points(x1), points(xt));
+            let target = emd::assignment(&pred, &x1)
+                .into_iter()
+                .flat_map(|j| x1[j])
+                .collect();
+            (target, emd::distance(&xt, &x1))
         })
-        .collect()
+        .collect();
+    let input = per_patch.iter().map(|p| p.1).sum::<f64>() / per_patch.len().max(1) as f64;
+    (per_patch.into_iter().flat_map(|p| p.0).collect(), input)
 }

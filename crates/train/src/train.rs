@@ -351,9 +351,10 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             .unwrap_or(f64::INFINITY)
             .min((args.steps - state.step) as f64 * seconds_per_step);
         bar.set_message(format!(
-            "loss {:.4} (short {:.4}, long {:.4}) {:.2} steps/s, stops in {}",
+            "loss {:.4} (short {:.4} of {:.4}, long {:.4}) {:.2} steps/s, stops in {}",
             stats.loss,
             stats.short_loss,
+            stats.input_emd,
             stats.long_loss,
             1.0 / step_started.elapsed().as_secs_f64(),
             human(left)
@@ -365,6 +366,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 "step": state.step,
                 "loss": mean(&|s| s.loss),
                 "short_loss": mean(&|s| s.short_loss),
+                "input_emd": mean(&|s| s.input_emd),
                 "long_loss": mean(&|s| s.long_loss),
                 "forward_ms": mean(&|s| s.forward.as_secs_f64() * 1e3),
                 "emd_ms": mean(&|s| s.emd.as_secs_f64() * 1e3),
