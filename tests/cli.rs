@@ -351,3 +351,65 @@ fn sample_noise_eval() {
             .stderr(std::process::Stdio::piped()),
     );
 }
+
+/// The shipped model, run blind (alpha=auto) on a shape held out of training,
+/// must bring the cloud closer to the surface. A placeholder is exempt.
+#[test]
+fn the_embedded_model_denoises_a_held_out_shape() {
+    let info = run_ok(bin().args(["info", "--json"]));
+    let info: serde_json::Value = serde_json::from_slice(&info.stdout).unwrap();
+    if info["placeholder"].as_bool() == Some(true) {
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    // "tripod" is one of the trainer's validation meshes (crates/train/src/data.rs).
+    let mesh = shared().join("data/train-meshes/tripod.off");
+    let (clean, noisy, filtered) = (
+        dir.path().join("clean.ply"),
+        dir.path().join("noisy.ply"),
+        dir.path().join("filtered.ply"),
+    );
+    run_ok(
+        bin()
+            .arg("sample")
+            .arg(&mesh)
+            .arg(&clean)
+            .args(["--points", "5000", "--seed", "3"]),
+    );
+    run_ok(
+        bin()
+            .arg("noise")
+            .arg(&clean)
+            .arg(&noisy)
+            .args(["--kind", "gaussian", "--level", "0.02", "--seed", "4"]),
+    );
+    run_ok(
+        bin()
+            .arg("filter")
+            .arg(&noisy)
+            .arg(&filtered)
+            .args(["--coverage", "2"]),
+    );
+    let eval = |cloud: &Path| -> (f64, f64) {
+        let out = run_ok(
+            bin()
+                .arg("eval")
+                .arg("--filtered")
+                .arg(cloud)
+                .arg("--clean")
+                .arg(&clean)
+                .arg("--mesh")
+                .arg(&mesh)
+                .arg("--json"),
+        );
+        let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+        (
+            v["cd_x1e4"].as_f64().unwrap(),
+            v["p2m_x1e4"].as_f64().unwrap(),
+        )
+    };
+    let (noisy_cd, noisy_p2m) = eval(&noisy);
+    let (cd, p2m) = eval(&filtered);
+    assert!(cd < 0.85 * noisy_cd, "CD {noisy_cd} → {cd}");
+    assert!(p2m < 0.75 * noisy_p2m, "P2M {noisy_p2m} → {p2m}");
+}
