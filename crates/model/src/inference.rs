@@ -29,16 +29,17 @@ impl StepSchedule {
     /// The paper tunes α per noise level: 0.8 up to 2 %, 1.3 at 3 % for 10K
     /// points and 1.5 at 3 % for 50K, four steps throughout. Between 2 % and
     /// 3 % α is interpolated linearly in σ; the 3 % value is interpolated in
-    /// log N between 10K and 50K (clamped outside); above 3 % α keeps growing
-    /// at the same rate up to 2.0, since one more step of the same size would
-    /// overshoot less than an under-scaled step undershoots.
+    /// log N between 10K and 50K (clamped outside). Above 3 % α stays at the
+    /// 3 % value: the blind estimate reads high on sharp-edged shapes, and
+    /// overshooting does more harm than an under-scaled step (a step of 2.0
+    /// doubled the CD of a gear at 2 % noise).
     pub fn for_noise(sigma: f64, points: usize) -> Self {
         let t = ((points.max(1) as f64 / 10_000.0).ln() / 5f64.ln()).clamp(0.0, 1.0);
         let alpha_at_3 = 1.3 + t * (1.5 - 1.3);
         let alpha = if sigma <= 0.02 {
             0.8
         } else {
-            (0.8 + (sigma - 0.02) / 0.01 * (alpha_at_3 - 0.8)).min(2.0)
+            0.8 + ((sigma - 0.02) / 0.01).min(1.0) * (alpha_at_3 - 0.8)
         };
         Self {
             alpha: alpha as f32,
@@ -93,6 +94,6 @@ mod tests {
         assert!((StepSchedule::for_noise(0.03, 50_000).alpha - 1.5).abs() < 1e-6);
         let mid = StepSchedule::for_noise(0.025, 10_000).alpha;
         assert!(mid > 0.8 && mid < 1.3);
-        assert!(StepSchedule::for_noise(0.2, 10_000).alpha <= 2.0);
+        assert!((StepSchedule::for_noise(0.2, 10_000).alpha - 1.3).abs() < 1e-6);
     }
 }

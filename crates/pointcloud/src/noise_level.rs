@@ -6,13 +6,17 @@
 //! and fit a quadric height field h = a·u² + b·uv + c·v² + d·u + e·v + f in
 //! that frame (least squares); the residual variance RSS/(k − 6) estimates the
 //! noise variance along the normal, which is σ² for isotropic noise of
-//! per-axis deviation σ, with the surface's curvature fitted away. The median
-//! over the sampled points is robust to edges and corners. Neighbourhoods must
+//! per-axis deviation σ, with the surface's curvature fitted away. The lower
+//! quartile over the sampled points is robust to edges and corners, which
+//! only add residual. Neighbourhoods must
 //! be wide compared with σ, or choosing them by distance cuts the noise off:
 //! the estimate is repeated with k grown until the k-th neighbour lies beyond
 //! six estimated σ (k at most 1024). A calibration constant measured on noisy
-//! samples of the training meshes maps the result to σ; the tests check it
-//! from 0.5 % to 3 % at 10K and 50K points.
+//! samples of the training meshes maps the result to σ (measure it with the
+//! `calibrate_noise_level` example); the tests check it from 0.5 % to 3 % at
+//! 10K and 50K points on smooth and on sharp-edged shapes. Known limit: on
+//! gear-like shapes at 3 % the neighbourhoods grow wide enough to span teeth
+//! and the estimate reads up to about 2.5× high.
 
 use crate::cloud::UnitSphere;
 use crate::mesh::{cross, dot};
@@ -25,11 +29,22 @@ const SAMPLES: usize = 3000;
 /// Neighbourhoods reach this many estimated σ.
 const REACH: f64 = 6.0;
 /// Calibration: σ ≈ CALIBRATION · √(median quadric residual variance).
-const CALIBRATION: f64 = 1.04;
+const CALIBRATION: f64 = 1.10;
+/// Which quantile of the per-neighbourhood residual variances is used: a low
+/// one, because neighbourhoods that straddle edges, corners or gear teeth
+/// only ever inflate the residual (the median read 2–3× too high on sharp
+/// shapes at 2 % noise; the lower quartile reads within 25 % there).
+const QUANTILE: f64 = 0.25;
 
 /// The estimated per-axis noise standard deviation as a fraction of the
 /// cloud's bounding-sphere radius; `None` below `MIN_NEIGHBOURS + 1` points.
 pub fn estimate_noise_level(points: &[[f64; 3]]) -> Option<f64> {
+    estimate_at_quantile(points, QUANTILE, CALIBRATION)
+}
+
+/// The estimator with the quantile of the residual variances and the
+/// calibration given (for calibrating them).
+pub fn estimate_at_quantile(points: &[[f64; 3]], quantile: f64, calibration: f64) -> Option<f64> {
     if points.len() <= MIN_NEIGHBOURS {
         return None;
     }
@@ -51,18 +66,26 @@ pub fn estimate_noise_level(points: &[[f64; 3]]) -> Option<f64> {
             .collect();
         let mut variances: Vec<f64> = fits.iter().map(|f| f.0).collect();
         let mut reaches: Vec<f64> = fits.iter().map(|f| f.1).collect();
-        sigma = CALIBRATION * median(&mut variances).max(0.0).sqrt();
+        // Neighbourhoods are sized from the uncalibrated value, so the
+        // calibration does not feed back into how much edge they take in.
+        let raw = quantile_of(&mut variances, quantile).max(0.0).sqrt();
+        sigma = calibration * raw;
         let reach = median(&mut reaches);
-        if reach >= REACH * sigma || k == MAX_NEIGHBOURS || k >= unit.len() - 1 {
+        if reach >= REACH * raw || k == MAX_NEIGHBOURS || k >= unit.len() - 1 {
             break;
         }
         // Neighbour count grows with the square of the radius on a surface.
-        let grow = (REACH * sigma / reach.max(1e-12)).powi(2);
+        let grow = (REACH * raw / reach.max(1e-12)).powi(2);
         k = ((k as f64 * grow).ceil() as usize)
             .clamp(k + 1, MAX_NEIGHBOURS)
             .min(unit.len() - 1);
     }
     Some(sigma)
+}
+
+fn quantile_of(values: &mut [f64], q: f64) -> f64 {
+    let at = ((values.len() - 1) as f64 * q).round() as usize;
+    *values.select_nth_unstable_by(at, f64::total_cmp).1
 }
 
 fn median(values: &mut [f64]) -> f64 {
