@@ -1,7 +1,8 @@
 //! Service benchmark: the real server (release binary, CPU executor) on
 //! ephemeral ports, `POST /filter` from `c` concurrent HTTP clients, for
-//! noisy clouds of each size. Prints throughput (points/s over the wall
-//! time of a cell) and per-request latency p50/p99.
+//! noisy clouds of each size. Prints throughput (points filtered per second
+//! of a cell's wall time), per-request latency p50/p99 of the successful
+//! requests, and the status of any that failed (429, 504).
 //!
 //! `cargo bench --workspace --features wgpu --bench service`
 //!
@@ -123,14 +124,16 @@ fn main() {
             &extra
         }
     );
-    println!("| points | concurrency | requests | points/s | p50 s | p99 s |");
-    println!("|---|---|---|---|---|---|");
+    println!(
+        "| points | concurrency | requests | ok | points/s | p50 s | p99 s | failed (status) |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
     for &points in &sizes {
         let body = noisy_cloud(points);
         for &c in &concurrency {
             let requests = c * rounds[0];
             let started = Instant::now();
-            let latencies: Vec<f64> = rt.block_on(async {
+            let latencies: Vec<(u16, f64)> = rt.block_on(async {
                 let mut tasks = Vec::new();
                 for _ in 0..c {
                     let client = client.clone();
@@ -138,7 +141,7 @@ fn main() {
                     let body = body.clone();
                     let per_client = rounds[0];
                     tasks.push(tokio::spawn(async move {
-                        let mut out = Vec::new();
+                        let mut out: Vec<(u16, f64)> = Vec::new();
                         for _ in 0..per_client {
                             let t = Instant::now();
                             let r = client
@@ -149,13 +152,9 @@ fn main() {
                                 .await
                                 .expect("request");
                             let status = r.status();
-                            let bytes = r.bytes().await.expect("body");
-                            assert!(
-                                status.is_success(),
-                                "{status}: {}",
-                                String::from_utf8_lossy(&bytes)
-                            );
-                            out.push(t.elapsed().as_secs_f64());
+                            let _ = r.bytes().await;
+                            // Refusals (429) and deadlines (504) are outcomes to count, not crashes.
+                            out.push((status.as_u16(), t.elapsed().as_secs_f64()));
                         }
                         out
                     }));
@@ -167,13 +166,34 @@ fn main() {
                 all
             });
             let wall = started.elapsed().as_secs_f64();
-            let mut sorted = latencies;
+            let mut sorted: Vec<f64> = latencies
+                .iter()
+                .filter(|(status, _)| *status == 200)
+                .map(|&(_, t)| t)
+                .collect();
             sorted.sort_by(f64::total_cmp);
+            let failed: Vec<String> = latencies
+                .iter()
+                .filter(|(status, _)| *status != 200)
+                .map(|(status, _)| status.to_string())
+                .collect();
+            let (p50, p99) = if sorted.is_empty() {
+                ("-".to_string(), "-".to_string())
+            } else {
+                (
+                    format!("{:.2}", percentile(&sorted, 0.5)),
+                    format!("{:.2}", percentile(&sorted, 0.99)),
+                )
+            };
             println!(
-                "| {points} | {c} | {requests} | {:.0} | {:.2} | {:.2} |",
-                (points * requests) as f64 / wall,
-                percentile(&sorted, 0.5),
-                percentile(&sorted, 0.99)
+                "| {points} | {c} | {requests} | {} | {:.0} | {p50} | {p99} | {} |",
+                sorted.len(),
+                (points * sorted.len()) as f64 / wall,
+                if failed.is_empty() {
+                    "-".to_string()
+                } else {
+                    failed.join(", ")
+                }
             );
         }
     }
