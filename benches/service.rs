@@ -11,9 +11,7 @@
 //! client, 2), HYBRIDPF_BENCH_SERVER_ARGS (extra `serve` flags, e.g.
 //! `--coverage 2 --model path.bpk`).
 
-use std::io::{BufRead, BufReader};
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use hybridpf_pointcloud::noise::{NoiseKind, add_noise};
@@ -21,17 +19,9 @@ use hybridpf_pointcloud::ply::write_ply;
 use hybridpf_pointcloud::sampling::sample_blue_noise;
 use hybridpf_pointcloud::{Encoding, PointCloud, TriangleMesh};
 
-struct Server {
-    child: Child,
-    http: String,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
+#[path = "../tests/support/server.rs"]
+mod support;
+use support::Server;
 
 fn list<T: std::str::FromStr>(var: &str, default: &str) -> Vec<T> {
     std::env::var(var)
@@ -43,30 +33,6 @@ fn list<T: std::str::FromStr>(var: &str, default: &str) -> Vec<T> {
                 .unwrap_or_else(|_| panic!("{var}: '{s}' is not a number"))
         })
         .collect()
-}
-
-fn start_server(extra: &str) -> Server {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_hybridpf"))
-        .args(["serve", "--http", "127.0.0.1:0", "--grpc", "127.0.0.1:0"])
-        .args(extra.split_whitespace())
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start hybridpf serve");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().expect("stdout"))
-        .read_line(&mut line)
-        .expect("listening line");
-    let http = line
-        .split_whitespace()
-        .find_map(|w| w.strip_prefix("http="))
-        .expect("address printed")
-        .to_string();
-    Server {
-        child,
-        http: format!("http://{http}"),
-    }
 }
 
 fn noisy_cloud(points: usize) -> Vec<u8> {
@@ -92,7 +58,7 @@ fn main() {
     let concurrency: Vec<usize> = list("HYBRIDPF_BENCH_CONCURRENCY", "1,4,16");
     let rounds: Vec<usize> = list("HYBRIDPF_BENCH_ROUNDS", "2");
     let extra = std::env::var("HYBRIDPF_BENCH_SERVER_ARGS").unwrap_or_default();
-    let server = start_server(&extra);
+    let server = Server::spawn(&extra.split_whitespace().collect::<Vec<_>>());
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()

@@ -1,8 +1,7 @@
 //! The real server on ephemeral ports, talked to with real HTTP and gRPC clients.
 
-use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use hybridpf_pointcloud::ply::{ReadLimits, read_ply};
@@ -13,54 +12,14 @@ pub mod pb {
 
 use pb::denoiser_client::DenoiserClient;
 
-struct Server {
-    child: Child,
-    http: String,
-    grpc: String,
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
+#[path = "support/server.rs"]
+mod support;
+use support::Server;
 
 fn start(extra: &[&str]) -> Server {
-    let mut child = Command::new(env!("CARGO_BIN_EXE_hybridpf"))
-        .args([
-            "serve",
-            "--http",
-            "127.0.0.1:0",
-            "--grpc",
-            "127.0.0.1:0",
-            "--patch-size",
-            "64",
-            "--coverage",
-            "2",
-        ])
-        .args(extra)
-        .env("RUST_LOG", "warn")
-        .stdout(Stdio::piped())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("start hybridpf serve");
-    let mut line = String::new();
-    BufReader::new(child.stdout.take().unwrap())
-        .read_line(&mut line)
-        .unwrap();
-    // "listening http=127.0.0.1:PORT grpc=127.0.0.1:PORT"
-    let addr = |key: &str| {
-        line.split_whitespace()
-            .find_map(|w| w.strip_prefix(key))
-            .expect("address printed")
-            .to_string()
-    };
-    let server = Server {
-        http: format!("http://{}", addr("http=")),
-        grpc: format!("http://{}", addr("grpc=")),
-        child,
-    };
+    let mut args = vec!["--patch-size", "64", "--coverage", "2"];
+    args.extend_from_slice(extra);
+    let server = Server::spawn(&args);
     let deadline = Instant::now() + Duration::from_secs(60);
     while Instant::now() < deadline {
         if raw_status(&server.http, "/readyz") == Some(200) {

@@ -3,11 +3,11 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 use hybridpf_engine::{
-    BackendKind, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, filter_positions,
+    BackendKind, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, auto_schedule,
+    filter_positions,
 };
 use hybridpf_model::StepSchedule;
 use hybridpf_pointcloud::Encoding;
-use hybridpf_pointcloud::noise_level::estimate_noise_level;
 use hybridpf_pointcloud::ply::ReadLimits;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -155,11 +155,7 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
                 iterations: args.iterations,
             },
             Alpha::Auto => {
-                let sigma = estimate_noise_level(&cloud.positions).unwrap_or(0.0);
-                let schedule = StepSchedule {
-                    iterations: args.iterations,
-                    ..StepSchedule::for_noise(sigma, cloud.len())
-                };
+                let (sigma, schedule) = auto_schedule(&cloud.positions, args.iterations);
                 eprintln!(
                     "alpha=auto: estimated noise {:.2} % of the bounding radius, α = {:.2}, {} steps",
                     sigma * 100.0,

@@ -4,9 +4,8 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use hybridpf_engine::{Engine, Timings};
+use hybridpf_engine::{Engine, Timings, auto_schedule};
 use hybridpf_model::{ModelMeta, StepSchedule};
-use hybridpf_pointcloud::noise_level::estimate_noise_level;
 
 use super::errors::ServiceError;
 
@@ -115,14 +114,10 @@ impl AppState {
             Some(alpha) => StepSchedule { alpha, iterations },
             None => {
                 let p = points.clone();
-                let sigma = tokio::task::spawn_blocking(move || estimate_noise_level(&p))
+                tokio::task::spawn_blocking(move || auto_schedule(&p, iterations))
                     .await
                     .map_err(|e| ServiceError::Internal(e.to_string()))?
-                    .unwrap_or(0.0);
-                StepSchedule {
-                    iterations,
-                    ..StepSchedule::for_noise(sigma, points.len())
-                }
+                    .1
             }
         };
         if iterations == 0 {

@@ -9,5 +9,5 @@ pub mod queue;
 
 pub use executor::{BackendKind, ModelDenoiser};
 pub use patching::{PatchConfig, PatchPlan};
-pub use pipeline::{DenoiseError, Identity, PatchDenoiser, filter_positions};
+pub use pipeline::{DenoiseError, Identity, PatchDenoiser, auto_schedule, filter_positions};
 pub use queue::{Engine, EngineError, QueueConfig, Timings};

@@ -1,6 +1,7 @@
 //! The filter pipeline on positions: patch → denoise each patch → stitch.
 
 use hybridpf_model::StepSchedule;
+use hybridpf_pointcloud::noise_level::estimate_noise_level;
 use thiserror::Error;
 
 use crate::patching::{PatchConfig, PatchPlan};
@@ -34,6 +35,19 @@ impl PatchDenoiser for Identity {
     ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
         Ok(patches.to_vec())
     }
+}
+
+/// `alpha=auto`: the schedule for the cloud's blindly estimated noise level
+/// (σ as a fraction of the bounding-sphere radius, 0 when it cannot be
+/// estimated), with `iterations` steps. The CLI, the service and the
+/// trainer's validation all pick α here.
+pub fn auto_schedule(points: &[[f64; 3]], iterations: usize) -> (f64, StepSchedule) {
+    let sigma = estimate_noise_level(points).unwrap_or(0.0);
+    let schedule = StepSchedule {
+        iterations,
+        ..StepSchedule::for_noise(sigma, points.len())
+    };
+    (sigma, schedule)
 }
 
 /// Filters `points` patch by patch, in batches of `batch` patches, calling

@@ -6,11 +6,10 @@ use std::path::Path;
 use std::time::Instant;
 
 use burn::prelude::*;
-use hybridpf_engine::{ModelDenoiser, PatchConfig, filter_positions};
-use hybridpf_model::{HybridPf, StepSchedule};
+use hybridpf_engine::{ModelDenoiser, PatchConfig, auto_schedule, filter_positions};
+use hybridpf_model::HybridPf;
 use hybridpf_pointcloud::metrics::{chamfer_distance, point_to_mesh};
 use hybridpf_pointcloud::noise::{NoiseKind, add_noise};
-use hybridpf_pointcloud::noise_level::estimate_noise_level;
 
 use crate::data::{DataError, MeshFile, cached_sample, load_mesh};
 
@@ -70,11 +69,7 @@ pub fn validate(
                 let seed = (points as u64) << 20 ^ (level * 1e4) as u64 ^ file.name.len() as u64;
                 let noisy = add_noise(&clean, plan.noise, level, seed);
                 let started = Instant::now();
-                let estimated = estimate_noise_level(&noisy).unwrap_or(0.0);
-                let schedule = StepSchedule {
-                    iterations: plan.iterations,
-                    ..StepSchedule::for_noise(estimated, noisy.len())
-                };
+                let (estimated, schedule) = auto_schedule(&noisy, plan.iterations);
                 let filtered = filter_positions(
                     &noisy,
                     &plan.patch,
