@@ -1,7 +1,8 @@
 //! A training run on disk, so training resumes across sessions:
 //!
 //! ```text
-//! RUN/run.json              what the run trains (fixed at its start)
+//! RUN/run.json              what the run trains (fixed at its start; --lr on
+//!                           resume appends a learning-rate change)
 //! RUN/log.jsonl             one JSON object per logged step and validation
 //! RUN/step-000123/          model.bpk + model.json, optimizer.bpk, state.json
 //! RUN/latest                name of the newest complete checkpoint (written last)
@@ -59,6 +60,49 @@ pub struct RunConfig {
     pub seed: u64,
     pub train_meshes: Vec<String>,
     pub validation_meshes: Vec<String>,
+    /// Learning-rate changes made on resume (`--lr`), in step order; `lr`
+    /// holds until the first.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub lr_changes: Vec<LrChange>,
+}
+
+/// From `from_step` on, Adam runs at `lr`.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LrChange {
+    pub from_step: u64,
+    pub lr: f64,
+}
+
+impl RunConfig {
+    /// The learning rate of optimisation step `step` (0-based).
+    pub fn lr_at(&self, step: u64) -> f64 {
+        self.lr_changes
+            .iter()
+            .rev()
+            .find(|c| c.from_step <= step)
+            .map_or(self.lr, |c| c.lr)
+    }
+
+    /// "lr 0.001" or "lr 0.001, 0.0001 from step 598".
+    pub fn lr_description(&self) -> String {
+        let mut text = format!("lr {}", self.lr);
+        for c in &self.lr_changes {
+            text += &format!(", {} from step {}", c.lr, c.from_step);
+        }
+        text
+    }
+
+    /// Makes `lr` the rate from `step` on; a change at the same step replaces
+    /// the earlier one, later ones are dropped (they were never reached).
+    pub fn change_lr(&mut self, step: u64, lr: f64) {
+        self.lr_changes.retain(|c| c.from_step < step);
+        if self.lr_at(step) != lr {
+            self.lr_changes.push(LrChange {
+                from_step: step,
+                lr,
+            });
+        }
+    }
 }
 
 /// Progress carried across checkpoints.
@@ -210,4 +254,58 @@ fn write_checkpoint(
         })?;
     }
     write_json(&folder.join("state.json"), state)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn config(lr: f64) -> RunConfig {
+        RunConfig {
+            model: HybridPfConfig::lite(),
+            batch: 8,
+            patch_size: 1000,
+            lr,
+            loss: ShortLoss::Emd,
+            lambda: 10.0,
+            train_long: false,
+            init_long: None,
+            seed: 1,
+            train_meshes: vec![],
+            validation_meshes: vec![],
+            lr_changes: vec![],
+        }
+    }
+
+    #[test]
+    fn learning_rate_changes_hold_from_their_step() {
+        let mut c = config(1e-3);
+        c.change_lr(600, 1e-4);
+        c.change_lr(900, 3e-5);
+        assert_eq!(c.lr_at(0), 1e-3);
+        assert_eq!(c.lr_at(599), 1e-3);
+        assert_eq!(c.lr_at(600), 1e-4);
+        assert_eq!(c.lr_at(899), 1e-4);
+        assert_eq!(c.lr_at(5000), 3e-5);
+        assert_eq!(
+            c.lr_description(),
+            "lr 0.001, 0.0001 from step 600, 0.00003 from step 900"
+        );
+        // Resuming from an earlier checkpoint drops the changes never reached;
+        // naming the rate already in force records nothing.
+        c.change_lr(700, 2e-4);
+        assert_eq!(c.lr_changes.len(), 2);
+        assert_eq!(c.lr_at(950), 2e-4);
+        c.change_lr(800, 2e-4);
+        assert_eq!(c.lr_changes.len(), 2);
+        // The config survives its JSON round trip, old run.json files included.
+        let json = serde_json::to_string(&c).unwrap();
+        assert_eq!(serde_json::from_str::<RunConfig>(&json).unwrap(), c);
+        let old = serde_json::to_string(&config(1e-4)).unwrap();
+        assert!(!old.contains("lr_changes"));
+        assert_eq!(
+            serde_json::from_str::<RunConfig>(&old).unwrap().lr_at(9),
+            1e-4
+        );
+    }
 }

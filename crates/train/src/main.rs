@@ -109,6 +109,7 @@ impl ValidationArgs {
             },
             batch: self.val_batch,
             iterations: self.val_iterations,
+            alpha: None,
         }
     }
 }
@@ -143,16 +144,43 @@ struct ValidateArgs {
     /// Also write every cell as JSON lines here.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Validate on these meshes (names, any of the folder, training meshes
+    /// included) instead of the held-out ones: tune inference settings on
+    /// training shapes and report on held-out ones.
+    #[arg(long, value_delimiter = ',')]
+    names: Vec<String>,
+    /// A fixed step size instead of alpha=auto.
+    #[arg(long)]
+    alpha: Option<f32>,
 }
 
 fn run_validate(args: ValidateArgs) -> Result<(), String> {
     let device = args.backend.device()?;
     let (model, meta) =
         hybridpf_model::weights::load(&args.model, &device).map_err(|e| e.to_string())?;
-    let (_, mut held_out) = data::split_meshes(&args.data.meshes).map_err(|e| e.to_string())?;
+    let (training, mut held_out) =
+        data::split_meshes(&args.data.meshes).map_err(|e| e.to_string())?;
+    if !args.names.is_empty() {
+        held_out = args
+            .names
+            .iter()
+            .map(|name| {
+                training
+                    .iter()
+                    .chain(held_out.iter())
+                    .find(|m| &m.name == name)
+                    .cloned()
+                    .ok_or_else(|| {
+                        format!("no mesh named {name} in {}", args.data.meshes.display())
+                    })
+            })
+            .collect::<Result<_, _>>()?;
+    }
     if let Some(k) = args.validation.val_meshes {
         held_out.truncate(k);
     }
+    let mut plan = args.validation.plan();
+    plan.alpha = args.alpha;
     eprintln!(
         "validating {} ({}) on {}",
         args.model.display(),
@@ -169,7 +197,7 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
         &device,
         &held_out,
         &args.data.cache,
-        &args.validation.plan(),
+        &plan,
         &mut |r| {
             eprintln!(
                 "{} {} {} {:.1}%: CD {:.2} → {:.2}, P2M {:.2} → {:.2} ({:.1} s)",

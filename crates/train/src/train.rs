@@ -30,6 +30,9 @@ pub enum LongMode {
     Freeze,
 }
 
+/// Adam's learning rate for a new run (model-spec §3.4).
+pub const DEFAULT_LR: f64 = 1e-4;
+
 #[derive(Args)]
 pub struct TrainArgs {
     /// Run folder (config, checkpoints, log).
@@ -47,9 +50,10 @@ pub struct TrainArgs {
     /// Points per training patch.
     #[arg(long, default_value_t = 1000)]
     pub patch_size: usize,
-    /// Adam learning rate.
-    #[arg(long, default_value_t = 1e-4)]
-    pub lr: f64,
+    /// Adam learning rate (1e-4 when a run starts). With --resume it changes
+    /// the rate from the current step on, recorded in the run's config.
+    #[arg(long)]
+    pub lr: Option<f64>,
     /// ShortModule loss: exact EMD (HybridPF) or index-paired L2 (HybridPFv2).
     #[arg(long, value_enum, default_value_t = ShortLoss::Emd)]
     pub loss: ShortLoss,
@@ -161,9 +165,15 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
 
     let optimizer = AdamConfig::new().init();
     let (config, mut model, mut optimizer, mut state) = if args.resume {
-        let config = run.config().map_err(|e| e.to_string())?;
+        let mut config = run.config().map_err(|e| e.to_string())?;
         let (model, optimizer, state) =
             run.resume(optimizer, &device).map_err(|e| e.to_string())?;
+        if let Some(lr) = args.lr {
+            let before = config.lr_at(state.step);
+            config.change_lr(state.step, lr);
+            run.start(&config).map_err(|e| e.to_string())?;
+            eprintln!("learning rate {before} → {lr} from step {}", state.step);
+        }
         let long = if config.train_long {
             LongMode::Train
         } else {
@@ -188,7 +198,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             model: model_config.clone(),
             batch: args.batch,
             patch_size: args.patch_size,
-            lr: args.lr,
+            lr: args.lr.unwrap_or(DEFAULT_LR),
             loss: args.loss,
             lambda: args.lambda,
             train_long: args.long == LongMode::Train,
@@ -196,6 +206,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             seed: args.seed,
             train_meshes: train_meshes.iter().map(|m| m.name.clone()).collect(),
             validation_meshes: held_out.iter().map(|m| m.name.clone()).collect(),
+            lr_changes: Vec::new(),
         };
         let model = initial_model(&model_config, args.init_long.as_ref(), args.long, &device)?;
         run.start(&config).map_err(|e| e.to_string())?;
@@ -205,13 +216,13 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         ModelMeta::new(
             config.model.clone(),
             format!(
-                "hybridpf-train run '{}': {} steps of batch {} ({:?} loss, λ = {}, lr {}), LongModule {}{}",
+                "hybridpf-train run '{}': {} steps of batch {} ({:?} loss, λ = {}, {}), LongModule {}{}",
                 args.run.file_name().unwrap_or_default().to_string_lossy(),
                 state.step,
                 config.batch,
                 config.loss,
                 config.lambda,
-                config.lr,
+                config.lr_description(),
                 if config.train_long {
                     "trained"
                 } else {
@@ -328,7 +339,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         let (next, stats) = train_step(
             model,
             &mut optimizer,
-            config.lr,
+            config.lr_at(state.step),
             &batch,
             options,
             state.step,
@@ -364,6 +375,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             let mean = |f: &dyn Fn(&StepStats) -> f64| window.iter().map(f).sum::<f64>() / n;
             run.log(&serde_json::json!({
                 "step": state.step,
+                "lr": config.lr_at(state.step.saturating_sub(1)),
                 "loss": mean(&|s| s.loss),
                 "short_loss": mean(&|s| s.short_loss),
                 "input_emd": mean(&|s| s.input_emd),

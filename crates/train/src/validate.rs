@@ -37,6 +37,8 @@ pub struct ValidationPlan {
     pub patch: PatchConfig,
     pub batch: usize,
     pub iterations: usize,
+    /// A fixed step size; `None` is alpha=auto.
+    pub alpha: Option<f32>,
 }
 
 pub fn noise_name(kind: NoiseKind) -> &'static str {
@@ -69,7 +71,10 @@ pub fn validate(
                 let seed = (points as u64) << 20 ^ (level * 1e4) as u64 ^ file.name.len() as u64;
                 let noisy = add_noise(&clean, plan.noise, level, seed);
                 let started = Instant::now();
-                let (estimated, schedule) = auto_schedule(&noisy, plan.iterations);
+                let (estimated, mut schedule) = auto_schedule(&noisy, plan.iterations);
+                if let Some(alpha) = plan.alpha {
+                    schedule.alpha = alpha;
+                }
                 let filtered = filter_positions(
                     &noisy,
                     &plan.patch,

@@ -89,8 +89,9 @@ fn a_run_trains_stops_resumes_and_validates() {
     assert!(!again.status.success());
     assert!(String::from_utf8_lossy(&again.stderr).contains("--resume"));
 
-    // Resuming continues the step count, then validates on the held-out mesh.
-    let out = train(dir.path(), &["--resume", "--steps", "3"]);
+    // Resuming continues the step count (at a new learning rate, recorded in
+    // the run's config and log), then validates on the held-out mesh.
+    let out = train(dir.path(), &["--resume", "--steps", "3", "--lr", "3e-5"]);
     assert!(
         out.status.success(),
         "{}",
@@ -107,6 +108,16 @@ fn a_run_trains_stops_resumes_and_validates() {
         .filter_map(|l| l["step"].as_u64().filter(|_| l.get("loss").is_some()))
         .collect();
     assert_eq!(steps, vec![1, 2, 3]);
+    let lrs: Vec<f64> = lines.iter().filter_map(|l| l["lr"].as_f64()).collect();
+    assert_eq!(lrs, vec![1e-4, 1e-4, 3e-5]);
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("run/run.json")).unwrap())
+            .unwrap();
+    assert_eq!(config["lr"], 1e-4);
+    assert_eq!(
+        config["lr_changes"],
+        serde_json::json!([{"from_step": 2, "lr": 3e-5}])
+    );
     let validation = lines
         .iter()
         .find_map(|l| l.get("validation"))
