@@ -17,6 +17,9 @@ pub fn knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
     let x = x.detach();
     // Centring per patch changes no distance but keeps the matmul form exact to more digits.
     let x = x.clone() - x.mean_dim(1);
+    if x.device() == Device::flex() {
+        return cpu_knn(x, k);
+    }
     let d = if c <= 4 {
         // Exact differences for positions: their 32nd-neighbour gaps are as small as 2e-6 relative.
         let mut d: Option<Tensor<3>> = None;
@@ -38,45 +41,96 @@ pub fn knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
     };
     let device = d.device();
     let eye: Tensor<3> = Tensor::<2>::eye(n, &device).unsqueeze();
-    smallest_k(d + eye.mul_scalar(1e30), k)
+    (d + eye.mul_scalar(SELF_DISTANCE))
+        .neg()
+        .topk_with_indices(k, 2)
+        .1
 }
 
-/// Indices of the `k` smallest entries of each row of `d` [B, N, M], smallest first.
-///
-/// GPU backends have a native top-k. burn's CPU backend implements top-k by
-/// sorting every row in full, which measured 52 ms per 1000-point patch and
-/// graph here — most of a forward pass; on the CPU the rows are instead
-/// partially selected (O(M) each, in parallel), ties broken by index.
-fn smallest_k(d: Tensor<3>, k: usize) -> Tensor<3, Int> {
-    let device = d.device();
-    if device != Device::flex() {
-        return d.neg().topk_with_indices(k, 2).1;
-    }
-    let [b, n, m] = d.dims();
-    let values: Vec<f32> = d
-        .into_data()
-        .try_to_vec::<f32>()
-        .expect("float32 distances");
+/// Added to a point's distance to itself so it is never its own neighbour.
+const SELF_DISTANCE: f32 = 1e30;
+
+/// The CPU path of [`knn`]: the same distances, in the same float order,
+/// computed row by row and selected at once, without the [B, N, N] distance
+/// tensor and its five element-wise passes (memory-bound on the CPU). burn's
+/// CPU top-k sorts every row in full (52 ms per 1000-point patch and graph
+/// measured here), so rows are selected here instead.
+fn cpu_knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
+    let [b, n, c] = x.dims();
+    let device = x.device();
     let mut idx = vec![0i32; b * n * k];
-    idx.par_chunks_mut(k)
-        .zip(values.par_chunks(m))
-        .for_each_init(
-            || Vec::with_capacity(m),
-            |order: &mut Vec<u32>, (out, row)| {
-                order.clear();
-                order.extend(0..m as u32);
-                let cmp =
-                    |a: &u32, b: &u32| row[*a as usize].total_cmp(&row[*b as usize]).then(a.cmp(b));
-                if k < m {
-                    order.select_nth_unstable_by(k - 1, cmp);
-                }
-                order[..k].sort_unstable_by(cmp);
-                for (o, &i) in out.iter_mut().zip(order.iter()) {
-                    *o = i as i32;
-                }
+    if c <= 4 {
+        let xs = floats(x);
+        idx.par_chunks_mut(k).enumerate().for_each_init(
+            || (Vec::with_capacity(n), Vec::with_capacity(k)),
+            |(row, best), (r, out)| {
+                let (patch, i) = (r / n, r % n);
+                let points = &xs[patch * n * c..(patch + 1) * n * c];
+                let xi = &points[i * c..(i + 1) * c];
+                row.clear();
+                row.extend(points.chunks_exact(c).map(|xj| {
+                    let mut d = 0.0f32;
+                    for (a, b) in xi.iter().zip(xj) {
+                        let diff = a - b;
+                        d += diff * diff;
+                    }
+                    d
+                }));
+                row[i] += SELF_DISTANCE;
+                smallest_k(row, k, best, out);
             },
         );
+    } else {
+        let sq = floats((x.clone() * x.clone()).sum_dim(2)); // [B, N]
+        let gram = floats(x.clone().matmul(x.swap_dims(1, 2))); // [B, N, N]
+        idx.par_chunks_mut(k).enumerate().for_each_init(
+            || (Vec::with_capacity(n), Vec::with_capacity(k)),
+            |(row, best), (r, out)| {
+                let (patch, i) = (r / n, r % n);
+                let sq = &sq[patch * n..(patch + 1) * n];
+                row.clear();
+                row.extend(
+                    gram[r * n..(r + 1) * n]
+                        .iter()
+                        .zip(sq)
+                        .map(|(g, sq_j)| sq[i] + sq_j - g * 2.0),
+                );
+                row[i] += SELF_DISTANCE;
+                smallest_k(row, k, best, out);
+            },
+        );
+    }
     Tensor::from_data(TensorData::new(idx, [b, n, k]), &device)
+}
+
+fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .expect("float32 values")
+}
+
+/// Writes the indices of the `out.len()` smallest entries of `row` into
+/// `out`, smallest first, ties by index (as a stable sort would order them).
+/// One pass keeping the k best seen so far in order: after the first few
+/// hundred entries almost every entry fails the single comparison with the
+/// current k-th best, so a 1000-entry row costs little more than a scan.
+fn smallest_k(row: &[f32], k: usize, best: &mut Vec<(f32, u32)>, out: &mut [i32]) {
+    best.clear();
+    for (j, &d) in row.iter().enumerate() {
+        if best.len() == k {
+            // Equal to the current worst loses: the worst has the smaller index.
+            if d.total_cmp(&best[k - 1].0).is_ge() {
+                continue;
+            }
+            best.pop();
+        }
+        let at = best.partition_point(|(b, _)| b.total_cmp(&d).is_le());
+        best.insert(at, (d, j as u32));
+    }
+    for (o, &(_, j)) in out.iter_mut().zip(best.iter()) {
+        *o = j as i32;
+    }
 }
 
 /// Gathers neighbour rows: `values` [B, N, C], `idx` [B, N, K] → [B, N, K, C].
@@ -92,4 +146,90 @@ pub fn gather_neighbours(values: Tensor<3>, idx: &Tensor<3, Int>) -> Tensor<4> {
         .reshape([b * n, c])
         .select(0, flat)
         .reshape([b, n, k, c])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The reference: a full stable sort of every row by (distance, index).
+    fn sorted_k(row: &[f32], k: usize) -> Vec<i32> {
+        let mut order: Vec<usize> = (0..row.len()).collect();
+        order.sort_by(|&a, &b| row[a].total_cmp(&row[b]));
+        order[..k].iter().map(|&j| j as i32).collect()
+    }
+
+    #[test]
+    fn selection_matches_a_full_sort_ties_included() {
+        let mut state = 7u64;
+        let mut next = || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 40) as f32 / (1u64 << 24) as f32
+        };
+        for (m, k, levels) in [(1000, 32, 0), (200, 16, 5), (50, 49, 3), (33, 32, 0)] {
+            for _ in 0..20 {
+                // `levels` > 0 quantises the values so that many tie.
+                let row: Vec<f32> = (0..m)
+                    .map(|_| {
+                        let v = next();
+                        if levels > 0 {
+                            (v * levels as f32).floor()
+                        } else {
+                            v
+                        }
+                    })
+                    .collect();
+                let mut out = vec![0i32; k];
+                smallest_k(&row, k, &mut Vec::new(), &mut out);
+                assert_eq!(out, sorted_k(&row, k), "m = {m}, k = {k}");
+            }
+        }
+    }
+
+    #[test]
+    fn graphs_match_the_tensor_definition() {
+        let device = Device::flex();
+        for c in [3usize, 24] {
+            let x = Tensor::<3>::random(
+                [2, 300, c],
+                burn::tensor::Distribution::Normal(0.0, 1.0),
+                &device,
+            );
+            let graph = knn(x.clone(), 16)
+                .into_data()
+                .convert::<i64>()
+                .try_to_vec::<i64>()
+                .unwrap();
+            let centred = x.clone() - x.clone().mean_dim(1);
+            let values = floats(centred);
+            for (r, got) in graph.chunks(16).enumerate() {
+                let (patch, i) = (r / 300, r % 300);
+                let points = &values[patch * 300 * c..(patch + 1) * 300 * c];
+                let xi = &points[i * c..(i + 1) * c];
+                let mut row: Vec<f32> = points
+                    .chunks(c)
+                    .map(|xj| {
+                        xi.iter()
+                            .zip(xj)
+                            .map(|(a, b)| ((a - b) as f64).powi(2))
+                            .sum::<f64>() as f32
+                    })
+                    .collect();
+                row[i] = f32::INFINITY;
+                // Exact f64 distances may order near-ties differently from the
+                // f32 formula: compare the sets' k-th distances instead of the indices.
+                let want = sorted_k(&row, 16);
+                let kth = |ids: &[i32]| ids.iter().map(|&j| row[j as usize]).fold(0f32, f32::max);
+                let got: Vec<i32> = got.iter().map(|&j| j as i32).collect();
+                assert!(!got.contains(&(i as i32)), "row {r} contains itself");
+                let (a, b) = (kth(&got), kth(&want));
+                assert!(
+                    (a - b).abs() <= 1e-4 * b.max(1.0),
+                    "row {r}: {a} vs {b}, c = {c}"
+                );
+            }
+        }
+    }
 }
