@@ -162,6 +162,11 @@ async fn ply_flavours_round_trip_over_http() {
     let info: serde_json::Value = serde_json::from_str(&info).unwrap();
     assert_eq!(info["architecture"], "hybridpf");
     assert_eq!(info["backend"], "cpu");
+    // The embedded model's own alpha=auto schedule is what the service runs.
+    let embedded: serde_json::Value =
+        serde_json::from_str(include_str!("../models/default.json")).unwrap();
+    assert_eq!(info["alpha_auto_schedule"], embedded["schedule"]);
+    assert_eq!(info["iterations"], embedded["schedule"]["iterations"]);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -620,8 +625,10 @@ async fn bad_grpc_input_gets_its_exact_code() {
 
 #[test]
 fn sigterm_drains_accepted_requests_then_exits() {
-    let s = start(&["--max-batch-patches", "2"]);
-    let url = format!("{}/filter?alpha=0.5&iterations=6", s.http);
+    // Enough accepted work (one patch a batch, 32 steps) that the server is
+    // still draining when the late request arrives.
+    let s = start(&["--max-batch-patches", "1"]);
+    let url = format!("{}/filter?alpha=0.5&iterations=32", s.http);
     let cloud = std::fs::read(fixtures().join("open3d_double_normals_colors.ply")).unwrap();
     let rt = reqwest::rt();
     let accepted = rt.spawn({

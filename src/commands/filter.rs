@@ -22,9 +22,10 @@ pub struct FilterArgs {
     /// Step size α of x ← x + α·s(x), or `auto` to pick it from the estimated noise level.
     #[arg(long, env = "HYBRIDPF_ALPHA", default_value = "auto")]
     pub alpha: Alpha,
-    /// Denoising steps per patch; 0 sends every point through patching and stitching unchanged.
-    #[arg(long, env = "HYBRIDPF_ITERATIONS", default_value_t = 4)]
-    pub iterations: usize,
+    /// Denoising steps per patch (default: the model's schedule); 0 sends
+    /// every point through patching and stitching unchanged.
+    #[arg(long, env = "HYBRIDPF_ITERATIONS")]
+    pub iterations: Option<usize>,
     /// Model record to use instead of the embedded default.
     #[arg(long, env = "HYBRIDPF_MODEL")]
     pub model: Option<PathBuf>,
@@ -35,7 +36,7 @@ pub struct FilterArgs {
     #[arg(long, env = "HYBRIDPF_PATCH_SIZE", default_value_t = 1000)]
     pub patch_size: usize,
     /// Average number of patches covering each point.
-    #[arg(long, env = "HYBRIDPF_COVERAGE", default_value_t = 6.0)]
+    #[arg(long, env = "HYBRIDPF_COVERAGE", default_value_t = hybridpf_engine::DEFAULT_COVERAGE)]
     pub coverage: f64,
     /// Patches per network batch.
     #[arg(long, env = "HYBRIDPF_BATCH", default_value_t = 16)]
@@ -133,7 +134,9 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
         coverage: args.coverage,
     };
 
-    let (mut denoiser, schedule): (Box<dyn PatchDenoiser>, StepSchedule) = if args.iterations == 0 {
+    let (mut denoiser, schedule): (Box<dyn PatchDenoiser>, StepSchedule) = if args.iterations
+        == Some(0)
+    {
         (
             Box::new(Identity),
             StepSchedule {
@@ -152,10 +155,11 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
         let schedule = match args.alpha {
             Alpha::Fixed(alpha) => StepSchedule {
                 alpha: alpha as f32,
-                iterations: args.iterations,
+                iterations: args.iterations.unwrap_or(meta.default_iterations()),
             },
             Alpha::Auto => {
-                let (sigma, schedule) = auto_schedule(&cloud.positions, args.iterations);
+                let (sigma, schedule) =
+                    auto_schedule(&cloud.positions, meta.schedule.as_ref(), args.iterations);
                 eprintln!(
                     "alpha=auto: estimated noise {:.2} % of the bounding radius, α = {:.2}, {} steps",
                     sigma * 100.0,

@@ -81,6 +81,8 @@ async fn info_handler(State(state): State<Arc<AppState>>) -> Response {
             "max_batch_patches": q.max_batch_patches,
         },
         "patching": { "patch_size": q.patch.patch_size, "coverage": q.patch.coverage },
+        "iterations": state.meta.default_iterations(),
+        "alpha_auto_schedule": state.meta.schedule,
     }))
     .into_response()
 }

@@ -50,7 +50,7 @@ pub struct ServeArgs {
     #[arg(long, env = "HYBRIDPF_PATCH_SIZE", default_value_t = 1000)]
     pub patch_size: usize,
     /// Average number of patches covering each point.
-    #[arg(long, env = "HYBRIDPF_COVERAGE", default_value_t = 6.0)]
+    #[arg(long, env = "HYBRIDPF_COVERAGE", default_value_t = hybridpf_engine::DEFAULT_COVERAGE)]
     pub coverage: f64,
     /// Largest request body (HTTP) or message (gRPC), bytes.
     #[arg(long, env = "HYBRIDPF_MAX_BODY_BYTES", default_value_t = 256 << 20)]

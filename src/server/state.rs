@@ -101,8 +101,8 @@ impl AppState {
                     "iterations must be at most {MAX_ITERATIONS}"
                 )));
             }
-            Some(n) => n as usize,
-            None => StepSchedule::default().iterations,
+            Some(n) => Some(n as usize),
+            None => None,
         };
         let points = Arc::new(points);
         let schedule = match options.alpha {
@@ -111,16 +111,20 @@ impl AppState {
                     "alpha must be a positive number or 'auto'".into(),
                 ));
             }
-            Some(alpha) => StepSchedule { alpha, iterations },
+            Some(alpha) => StepSchedule {
+                alpha,
+                iterations: iterations.unwrap_or(self.meta.default_iterations()),
+            },
             None => {
                 let p = points.clone();
-                tokio::task::spawn_blocking(move || auto_schedule(&p, iterations))
+                let table = self.meta.schedule.clone();
+                tokio::task::spawn_blocking(move || auto_schedule(&p, table.as_ref(), iterations))
                     .await
                     .map_err(|e| ServiceError::Internal(e.to_string()))?
                     .1
             }
         };
-        if iterations == 0 {
+        if schedule.iterations == 0 {
             let t = Timings::default();
             return Ok((Arc::try_unwrap(points).unwrap_or_else(|a| (*a).clone()), t));
         }

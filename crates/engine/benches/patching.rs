@@ -68,7 +68,7 @@ fn main() {
         drop(index);
         let plan = measure(
             &format!("plan (FPS + 1000-NN patches + owners), {n}"),
-            || PatchPlan::new(&pts, &PatchConfig::default()),
+            || PatchPlan::new(&pts, &PatchConfig::reference()),
         );
         println!(
             "  {} patches ({} extra for uncovered points)",

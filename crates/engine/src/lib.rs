@@ -8,6 +8,6 @@ pub mod pipeline;
 pub mod queue;
 
 pub use executor::{BackendKind, ModelDenoiser};
-pub use patching::{PatchConfig, PatchPlan};
+pub use patching::{DEFAULT_COVERAGE, PatchConfig, PatchPlan};
 pub use pipeline::{DenoiseError, Identity, PatchDenoiser, auto_schedule, filter_positions};
 pub use queue::{Engine, EngineError, QueueConfig, Timings};

@@ -27,8 +27,23 @@ pub struct PatchConfig {
     pub coverage: f64,
 }
 
+/// The default coverage. The reference uses 6; on the tuning shapes (10K
+/// points, 1–3 % noise) 2 filtered within 1 % of 6's Chamfer distance for a
+/// third of the work (models/README.md).
+pub const DEFAULT_COVERAGE: f64 = 2.0;
+
 impl Default for PatchConfig {
     fn default() -> Self {
+        Self {
+            patch_size: 1000,
+            coverage: DEFAULT_COVERAGE,
+        }
+    }
+}
+
+impl PatchConfig {
+    /// The reference's patching (StraightPCF / IterativePFN: 1000 points, seed_k = 6).
+    pub fn reference() -> Self {
         Self {
             patch_size: 1000,
             coverage: 6.0,
@@ -217,7 +232,7 @@ mod tests {
     #[test]
     fn patch_counts_follow_the_reference() {
         let pts = cloud(10_000, 1);
-        let plan = PatchPlan::new(&pts, &PatchConfig::default());
+        let plan = PatchPlan::new(&pts, &PatchConfig::reference());
         assert_eq!(plan.patches.len() - plan.extra_patches, 60);
         assert!(
             plan.patches
@@ -277,7 +292,7 @@ mod tests {
     #[test]
     fn a_million_points_are_all_covered_and_stitched_in_order() {
         let pts = cloud(1_000_000, 6);
-        let plan = PatchPlan::new(&pts, &PatchConfig::default());
+        let plan = PatchPlan::new(&pts, &PatchConfig::reference());
         assert!(plan.patches.len() >= 6000);
         let inputs: Vec<_> = (0..plan.patches.len())
             .map(|p| plan.patch_input(&pts, p))
@@ -288,10 +303,10 @@ mod tests {
     #[test]
     fn small_clouds_make_one_patch_of_everything() {
         let pts = cloud(10, 4);
-        let plan = PatchPlan::new(&pts, &PatchConfig::default());
+        let plan = PatchPlan::new(&pts, &PatchConfig::reference());
         assert_eq!(plan.patch_size, 10);
         assert_eq!(plan.patches.len(), 6); // ⌊6·10/10⌋ seeds, each holding every point
-        let one = PatchPlan::new(&[[1.0, 2.0, 3.0]], &PatchConfig::default());
+        let one = PatchPlan::new(&[[1.0, 2.0, 3.0]], &PatchConfig::reference());
         assert_eq!(one.patches.len(), 1);
     }
 

@@ -1,6 +1,6 @@
 //! The filter pipeline on positions: patch → denoise each patch → stitch.
 
-use hybridpf_model::StepSchedule;
+use hybridpf_model::{ScheduleTable, StepSchedule, schedule_for};
 use hybridpf_pointcloud::noise_level::estimate_noise_level;
 use thiserror::Error;
 
@@ -37,17 +37,17 @@ impl PatchDenoiser for Identity {
     }
 }
 
-/// `alpha=auto`: the schedule for the cloud's blindly estimated noise level
-/// (σ as a fraction of the bounding-sphere radius, 0 when it cannot be
-/// estimated), with `iterations` steps. The CLI, the service and the
-/// trainer's validation all pick α here.
-pub fn auto_schedule(points: &[[f64; 3]], iterations: usize) -> (f64, StepSchedule) {
+/// `alpha=auto`: the model's schedule for the cloud's blindly estimated noise
+/// level (σ as a fraction of the bounding-sphere radius, 0 when it cannot be
+/// estimated); `iterations` overrides its step count. The CLI, the service
+/// and the trainer's validation all pick α here.
+pub fn auto_schedule(
+    points: &[[f64; 3]],
+    table: Option<&ScheduleTable>,
+    iterations: Option<usize>,
+) -> (f64, StepSchedule) {
     let sigma = estimate_noise_level(points).unwrap_or(0.0);
-    let schedule = StepSchedule {
-        iterations,
-        ..StepSchedule::for_noise(sigma, points.len())
-    };
-    (sigma, schedule)
+    (sigma, schedule_for(table, sigma, points.len(), iterations))
 }
 
 /// Filters `points` patch by patch, in batches of `batch` patches, calling

@@ -48,6 +48,78 @@ impl StepSchedule {
     }
 }
 
+/// A model's own `alpha=auto` schedule, shipped in its description: the step
+/// count and α at knots of the noise level, tuned on training shapes. Models
+/// without one follow the paper's table ([`StepSchedule::for_noise`]), which
+/// was tuned for the paper's network; ours is trained to predict the whole
+/// displacement to the surface, so it wants fewer, larger steps.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ScheduleTable {
+    pub iterations: usize,
+    /// (σ, α) knots, σ ascending (fractions of the bounding-sphere radius);
+    /// α is interpolated linearly in σ between knots and held outside them.
+    pub alpha: Vec<(f64, f64)>,
+}
+
+impl ScheduleTable {
+    /// The schedule at an estimated noise level σ.
+    pub fn for_noise(&self, sigma: f64) -> StepSchedule {
+        let alpha = match self.alpha.iter().position(|&(s, _)| s >= sigma) {
+            None => self.alpha.last().map_or(0.8, |k| k.1),
+            Some(0) => self.alpha[0].1,
+            Some(i) => {
+                let ((s0, a0), (s1, a1)) = (self.alpha[i - 1], self.alpha[i]);
+                let t = (sigma - s0) / (s1 - s0);
+                a0 + t * (a1 - a0)
+            }
+        };
+        StepSchedule {
+            alpha: alpha as f32,
+            iterations: self.iterations,
+        }
+    }
+
+    /// Why the table cannot be used, if it cannot.
+    pub fn check(&self) -> Result<(), String> {
+        if self.iterations == 0 || self.iterations > 64 {
+            return Err(format!("{} iterations (1 to 64)", self.iterations));
+        }
+        if self.alpha.is_empty() {
+            return Err("no α knots".into());
+        }
+        if self
+            .alpha
+            .iter()
+            .any(|&(s, a)| !(s.is_finite() && s >= 0.0 && a.is_finite() && a > 0.0))
+        {
+            return Err("α knots need finite σ ≥ 0 and α > 0".into());
+        }
+        if self.alpha.windows(2).any(|w| w[0].0 >= w[1].0) {
+            return Err("α knots must have ascending σ".into());
+        }
+        Ok(())
+    }
+}
+
+/// The `alpha=auto` schedule at an estimated noise level σ on a cloud of
+/// `points` points: the model's `table`, else the paper's; `iterations`
+/// overrides the step count.
+pub fn schedule_for(
+    table: Option<&ScheduleTable>,
+    sigma: f64,
+    points: usize,
+    iterations: Option<usize>,
+) -> StepSchedule {
+    let schedule = match table {
+        Some(table) => table.for_noise(sigma),
+        None => StepSchedule::for_noise(sigma, points),
+    };
+    StepSchedule {
+        iterations: iterations.unwrap_or(schedule.iterations),
+        ..schedule
+    }
+}
+
 /// Denoises patches `x` [B, N, 3] (seed-centred, unit-sphere units).
 pub fn denoise(model: &HybridPf, x: Tensor<3>, schedule: StepSchedule) -> Tensor<3> {
     let mut x = x;
@@ -95,5 +167,46 @@ mod tests {
         let mid = StepSchedule::for_noise(0.025, 10_000).alpha;
         assert!(mid > 0.8 && mid < 1.3);
         assert!((StepSchedule::for_noise(0.2, 10_000).alpha - 1.3).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_model_table_interpolates_between_knots_and_holds_outside() {
+        let table = ScheduleTable {
+            iterations: 2,
+            alpha: vec![(0.01, 0.6), (0.02, 0.8), (0.03, 1.6)],
+        };
+        assert_eq!(table.check(), Ok(()));
+        let at = |s: f64| table.for_noise(s).alpha;
+        assert_eq!(at(0.0), 0.6);
+        assert_eq!(at(0.01), 0.6);
+        assert!((at(0.015) - 0.7).abs() < 1e-6);
+        assert_eq!(at(0.02), 0.8);
+        assert!((at(0.025) - 1.2).abs() < 1e-6);
+        assert_eq!(at(0.5), 1.6);
+        assert_eq!(table.for_noise(0.02).iterations, 2);
+        for bad in [
+            ScheduleTable {
+                iterations: 0,
+                alpha: vec![(0.01, 1.0)],
+            },
+            ScheduleTable {
+                iterations: 2,
+                alpha: vec![],
+            },
+            ScheduleTable {
+                iterations: 2,
+                alpha: vec![(0.02, 1.0), (0.01, 1.0)],
+            },
+            ScheduleTable {
+                iterations: 2,
+                alpha: vec![(0.01, -1.0)],
+            },
+            ScheduleTable {
+                iterations: 2,
+                alpha: vec![(f64::NAN, 1.0)],
+            },
+        ] {
+            assert!(bad.check().is_err(), "{bad:?}");
+        }
     }
 }

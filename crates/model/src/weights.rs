@@ -10,6 +10,8 @@ use burn::tensor::Bytes;
 use thiserror::Error;
 
 use crate::config::HybridPfConfig;
+use crate::inference::{ScheduleTable, StepSchedule};
+
 use crate::network::HybridPf;
 
 #[derive(Debug, Error)]
@@ -32,6 +34,9 @@ pub struct ModelMeta {
     /// True for a stand-in that is not a trained denoiser.
     #[serde(default)]
     pub placeholder: bool,
+    /// The model's tuned `alpha=auto` schedule (the paper's table when absent).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub schedule: Option<ScheduleTable>,
 }
 
 impl ModelMeta {
@@ -41,7 +46,15 @@ impl ModelMeta {
             config,
             provenance: provenance.into(),
             placeholder,
+            schedule: None,
         }
+    }
+
+    /// Steps per patch when the request names none.
+    pub fn default_iterations(&self) -> usize {
+        self.schedule
+            .as_ref()
+            .map_or(StepSchedule::default().iterations, |t| t.iterations)
     }
 }
 
@@ -95,6 +108,12 @@ pub fn load_bytes(
             message: format!("architecture '{}' is not hybridpf", meta.architecture),
         });
     }
+    if let Some(table) = &meta.schedule {
+        table.check().map_err(|message| WeightsError::Meta {
+            path: meta_name.into(),
+            message: format!("schedule: {message}"),
+        })?;
+    }
     let model = meta.config.init(device);
     let record = ModuleRecord::from_bytes(Bytes::from_bytes_vec(record.to_vec()))
         .map_err(|e| WeightsError::Record(e.to_string()))?;
@@ -102,4 +121,41 @@ pub fn load_bytes(
         .try_load_record(record)
         .map_err(|e| WeightsError::Record(e.to_string()))?;
     Ok((model, meta))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_description_carries_its_schedule_and_a_bad_one_is_refused() {
+        let mut meta = ModelMeta::new(HybridPfConfig::lite(), "test", false);
+        assert_eq!(meta.default_iterations(), 4);
+        meta.schedule = Some(ScheduleTable {
+            iterations: 2,
+            alpha: vec![(0.01, 0.6), (0.03, 1.1)],
+        });
+        assert_eq!(meta.default_iterations(), 2);
+        let json = serde_json::to_string(&meta).unwrap();
+        assert_eq!(serde_json::from_str::<ModelMeta>(&json).unwrap(), meta);
+        // Descriptions written before schedules existed still read.
+        let old =
+            serde_json::to_string(&ModelMeta::new(HybridPfConfig::lite(), "old", false)).unwrap();
+        assert!(!old.contains("schedule"));
+        assert_eq!(
+            serde_json::from_str::<ModelMeta>(&old).unwrap().schedule,
+            None
+        );
+
+        meta.schedule = Some(ScheduleTable {
+            iterations: 2,
+            alpha: vec![(0.03, 1.1), (0.01, 0.6)],
+        });
+        let json = serde_json::to_string(&meta).unwrap();
+        let err = load_bytes(&[], &json, "bad.json", &Device::flex()).unwrap_err();
+        assert!(
+            matches!(&err, WeightsError::Meta { message, .. } if message.contains("ascending")),
+            "{err}"
+        );
+    }
 }

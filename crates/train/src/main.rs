@@ -89,12 +89,13 @@ pub struct ValidationArgs {
     /// Patch size, coverage, batch and steps of the inference pipeline.
     #[arg(long = "val-patch-size", default_value_t = 1000)]
     pub val_patch_size: usize,
-    #[arg(long = "val-coverage", default_value_t = 6.0)]
+    #[arg(long = "val-coverage", default_value_t = hybridpf_engine::DEFAULT_COVERAGE)]
     pub val_coverage: f64,
     #[arg(long = "val-batch", default_value_t = 16)]
     pub val_batch: usize,
-    #[arg(long = "val-iterations", default_value_t = 4)]
-    pub val_iterations: usize,
+    /// Steps per patch (default: the model's schedule).
+    #[arg(long = "val-iterations")]
+    pub val_iterations: Option<usize>,
 }
 
 impl ValidationArgs {
@@ -110,6 +111,7 @@ impl ValidationArgs {
             batch: self.val_batch,
             iterations: self.val_iterations,
             alpha: None,
+            schedule: None,
         }
     }
 }
@@ -181,6 +183,7 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
     }
     let mut plan = args.validation.plan();
     plan.alpha = args.alpha;
+    plan.schedule = meta.schedule.clone();
     eprintln!(
         "validating {} ({}) on {}",
         args.model.display(),

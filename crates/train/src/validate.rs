@@ -7,7 +7,7 @@ use std::time::Instant;
 
 use burn::prelude::*;
 use hybridpf_engine::{ModelDenoiser, PatchConfig, auto_schedule, filter_positions};
-use hybridpf_model::HybridPf;
+use hybridpf_model::{HybridPf, ScheduleTable};
 use hybridpf_pointcloud::metrics::{chamfer_distance, point_to_mesh};
 use hybridpf_pointcloud::noise::{NoiseKind, add_noise};
 
@@ -22,6 +22,7 @@ pub struct ValidationResult {
     pub level: f64,
     pub estimated_level: f64,
     pub alpha: f32,
+    pub iterations: usize,
     pub noisy_cd: f64,
     pub noisy_p2m: f64,
     pub cd: f64,
@@ -36,9 +37,12 @@ pub struct ValidationPlan {
     pub noise: NoiseKind,
     pub patch: PatchConfig,
     pub batch: usize,
-    pub iterations: usize,
+    /// Steps per patch; `None`: the schedule's.
+    pub iterations: Option<usize>,
     /// A fixed step size; `None` is alpha=auto.
     pub alpha: Option<f32>,
+    /// The model's alpha=auto schedule (`None`: the paper's table).
+    pub schedule: Option<ScheduleTable>,
 }
 
 pub fn noise_name(kind: NoiseKind) -> &'static str {
@@ -71,7 +75,8 @@ pub fn validate(
                 let seed = (points as u64) << 20 ^ (level * 1e4) as u64 ^ file.name.len() as u64;
                 let noisy = add_noise(&clean, plan.noise, level, seed);
                 let started = Instant::now();
-                let (estimated, mut schedule) = auto_schedule(&noisy, plan.iterations);
+                let (estimated, mut schedule) =
+                    auto_schedule(&noisy, plan.schedule.as_ref(), plan.iterations);
                 if let Some(alpha) = plan.alpha {
                     schedule.alpha = alpha;
                 }
@@ -95,6 +100,7 @@ pub fn validate(
                     level,
                     estimated_level: estimated,
                     alpha: schedule.alpha,
+                    iterations: schedule.iterations,
                     noisy_cd: chamfer_distance(&noisy, &clean).expect("non-empty") * 1e4,
                     noisy_p2m: point_to_mesh(&noisy, &mesh).expect("non-empty") * 1e4,
                     cd: chamfer_distance(&filtered, &clean).expect("non-empty") * 1e4,
