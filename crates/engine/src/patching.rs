@@ -27,10 +27,11 @@ pub struct PatchConfig {
     pub coverage: f64,
 }
 
-/// The default coverage. The reference uses 6; on the tuning shapes (10K
-/// points, 1–3 % noise) 2 filtered within 1 % of 6's Chamfer distance for a
-/// third of the work (models/README.md).
-pub const DEFAULT_COVERAGE: f64 = 2.0;
+/// The default coverage. The reference uses 6; on the tuning shapes (1–3 %
+/// noise, 10K and 50K points) 1.5 filtered within 1 % of 6's Chamfer
+/// distance. Gap-filling patches keep the count above ⌊coverage·N/K⌋
+/// (a 50K cloud: 120 patches at 1.5, 124 at 2, 153 at 3; models/README.md).
+pub const DEFAULT_COVERAGE: f64 = 1.5;
 
 impl Default for PatchConfig {
     fn default() -> Self {

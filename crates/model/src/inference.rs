@@ -49,28 +49,55 @@ impl StepSchedule {
 }
 
 /// A model's own `alpha=auto` schedule, shipped in its description: the step
-/// count and α at knots of the noise level, tuned on training shapes. Models
-/// without one follow the paper's table ([`StepSchedule::for_noise`]), which
-/// was tuned for the paper's network; ours is trained to predict the whole
-/// displacement to the surface, so it wants fewer, larger steps.
+/// count and α at knots of the noise level, per cloud size, tuned on training
+/// shapes. Models without one follow the paper's table
+/// ([`StepSchedule::for_noise`]), which was tuned for the paper's network;
+/// ours is trained to predict the whole displacement to the surface, so it
+/// wants fewer, larger steps.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ScheduleTable {
     pub iterations: usize,
+    /// One row per tuned cloud size, `points` ascending. α is interpolated
+    /// in log N between neighbouring rows (as the paper scales its 3 % step
+    /// between 10K and 50K) and held beyond the first and last.
+    pub alpha: Vec<AlphaRow>,
+}
+
+/// α at knots of the noise level for clouds of `points` points.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct AlphaRow {
+    pub points: usize,
     /// (σ, α) knots, σ ascending (fractions of the bounding-sphere radius);
     /// α is interpolated linearly in σ between knots and held outside them.
-    pub alpha: Vec<(f64, f64)>,
+    pub by_noise: Vec<(f64, f64)>,
+}
+
+impl AlphaRow {
+    fn at(&self, sigma: f64) -> f64 {
+        let knots = &self.by_noise;
+        match knots.iter().position(|&(s, _)| s >= sigma) {
+            None => knots.last().map_or(0.8, |k| k.1),
+            Some(0) => knots[0].1,
+            Some(i) => {
+                let ((s0, a0), (s1, a1)) = (knots[i - 1], knots[i]);
+                a0 + (sigma - s0) / (s1 - s0) * (a1 - a0)
+            }
+        }
+    }
 }
 
 impl ScheduleTable {
-    /// The schedule at an estimated noise level σ.
-    pub fn for_noise(&self, sigma: f64) -> StepSchedule {
-        let alpha = match self.alpha.iter().position(|&(s, _)| s >= sigma) {
-            None => self.alpha.last().map_or(0.8, |k| k.1),
-            Some(0) => self.alpha[0].1,
+    /// The schedule at an estimated noise level σ on a cloud of `points` points.
+    pub fn for_noise(&self, sigma: f64, points: usize) -> StepSchedule {
+        let rows = &self.alpha;
+        let ln = |n: usize| (n.max(1) as f64).ln();
+        let alpha = match rows.iter().position(|r| r.points >= points) {
+            None => rows.last().map_or(0.8, |r| r.at(sigma)),
+            Some(0) => rows[0].at(sigma),
             Some(i) => {
-                let ((s0, a0), (s1, a1)) = (self.alpha[i - 1], self.alpha[i]);
-                let t = (sigma - s0) / (s1 - s0);
-                a0 + t * (a1 - a0)
+                let (lo, hi) = (&rows[i - 1], &rows[i]);
+                let t = (ln(points) - ln(lo.points)) / (ln(hi.points) - ln(lo.points));
+                lo.at(sigma) + t * (hi.at(sigma) - lo.at(sigma))
             }
         };
         StepSchedule {
@@ -85,17 +112,25 @@ impl ScheduleTable {
             return Err(format!("{} iterations (1 to 64)", self.iterations));
         }
         if self.alpha.is_empty() {
-            return Err("no α knots".into());
+            return Err("no α rows".into());
         }
-        if self
-            .alpha
-            .iter()
-            .any(|&(s, a)| !(s.is_finite() && s >= 0.0 && a.is_finite() && a > 0.0))
-        {
-            return Err("α knots need finite σ ≥ 0 and α > 0".into());
+        if self.alpha.windows(2).any(|w| w[0].points >= w[1].points) {
+            return Err("α rows must have ascending point counts".into());
         }
-        if self.alpha.windows(2).any(|w| w[0].0 >= w[1].0) {
-            return Err("α knots must have ascending σ".into());
+        for row in &self.alpha {
+            if row.by_noise.is_empty() {
+                return Err(format!("no α knots for {} points", row.points));
+            }
+            if row
+                .by_noise
+                .iter()
+                .any(|&(s, a)| !(s.is_finite() && s >= 0.0 && a.is_finite() && a > 0.0))
+            {
+                return Err("α knots need finite σ ≥ 0 and α > 0".into());
+            }
+            if row.by_noise.windows(2).any(|w| w[0].0 >= w[1].0) {
+                return Err("α knots must have ascending σ".into());
+            }
         }
         Ok(())
     }
@@ -111,7 +146,7 @@ pub fn schedule_for(
     iterations: Option<usize>,
 ) -> StepSchedule {
     let schedule = match table {
-        Some(table) => table.for_noise(sigma),
+        Some(table) => table.for_noise(sigma, points),
         None => StepSchedule::for_noise(sigma, points),
     };
     StepSchedule {
@@ -169,25 +204,44 @@ mod tests {
         assert!((StepSchedule::for_noise(0.2, 10_000).alpha - 1.3).abs() < 1e-6);
     }
 
+    fn row(points: usize, by_noise: &[(f64, f64)]) -> AlphaRow {
+        AlphaRow {
+            points,
+            by_noise: by_noise.to_vec(),
+        }
+    }
+
     #[test]
-    fn a_model_table_interpolates_between_knots_and_holds_outside() {
+    fn a_model_table_interpolates_in_noise_and_cloud_size_and_holds_outside() {
         let table = ScheduleTable {
             iterations: 2,
-            alpha: vec![(0.01, 0.6), (0.02, 0.8), (0.03, 1.6)],
+            alpha: vec![
+                row(10_000, &[(0.01, 0.6), (0.02, 0.8), (0.03, 1.6)]),
+                row(50_000, &[(0.01, 0.6), (0.03, 2.0)]),
+            ],
         };
         assert_eq!(table.check(), Ok(()));
-        let at = |s: f64| table.for_noise(s).alpha;
-        assert_eq!(at(0.0), 0.6);
-        assert_eq!(at(0.01), 0.6);
-        assert!((at(0.015) - 0.7).abs() < 1e-6);
-        assert_eq!(at(0.02), 0.8);
-        assert!((at(0.025) - 1.2).abs() < 1e-6);
-        assert_eq!(at(0.5), 1.6);
-        assert_eq!(table.for_noise(0.02).iterations, 2);
+        let at = |s: f64, n: usize| table.for_noise(s, n).alpha;
+        let close = |a: f32, b: f32| (a - b).abs() < 1e-6;
+        assert_eq!(at(0.0, 10_000), 0.6);
+        assert_eq!(at(0.01, 10_000), 0.6);
+        assert!(close(at(0.015, 10_000), 0.7));
+        assert_eq!(at(0.02, 10_000), 0.8);
+        assert!(close(at(0.025, 10_000), 1.2));
+        assert_eq!(at(0.5, 10_000), 1.6);
+        // Smaller and larger clouds take the nearest row.
+        assert_eq!(at(0.03, 1_000), 1.6);
+        assert_eq!(at(0.03, 1_000_000), 2.0);
+        assert!(close(at(0.02, 50_000), 1.3));
+        // Halfway in log N between the rows.
+        let mid = (10_000f64 * 50_000.0).sqrt() as usize;
+        assert!((at(0.03, mid) - 1.8).abs() < 1e-3);
+        assert_eq!(table.for_noise(0.02, 10_000).iterations, 2);
+        let good = row(10_000, &[(0.01, 1.0)]);
         for bad in [
             ScheduleTable {
                 iterations: 0,
-                alpha: vec![(0.01, 1.0)],
+                alpha: vec![good.clone()],
             },
             ScheduleTable {
                 iterations: 2,
@@ -195,15 +249,23 @@ mod tests {
             },
             ScheduleTable {
                 iterations: 2,
-                alpha: vec![(0.02, 1.0), (0.01, 1.0)],
+                alpha: vec![row(10_000, &[])],
             },
             ScheduleTable {
                 iterations: 2,
-                alpha: vec![(0.01, -1.0)],
+                alpha: vec![good.clone(), good.clone()],
             },
             ScheduleTable {
                 iterations: 2,
-                alpha: vec![(f64::NAN, 1.0)],
+                alpha: vec![row(10_000, &[(0.02, 1.0), (0.01, 1.0)])],
+            },
+            ScheduleTable {
+                iterations: 2,
+                alpha: vec![row(10_000, &[(0.01, -1.0)])],
+            },
+            ScheduleTable {
+                iterations: 2,
+                alpha: vec![row(10_000, &[(f64::NAN, 1.0)])],
             },
         ] {
             assert!(bad.check().is_err(), "{bad:?}");

@@ -127,13 +127,18 @@ pub fn load_bytes(
 mod tests {
     use super::*;
 
+    use crate::inference::AlphaRow;
+
     #[test]
     fn a_description_carries_its_schedule_and_a_bad_one_is_refused() {
         let mut meta = ModelMeta::new(HybridPfConfig::lite(), "test", false);
         assert_eq!(meta.default_iterations(), 4);
         meta.schedule = Some(ScheduleTable {
             iterations: 2,
-            alpha: vec![(0.01, 0.6), (0.03, 1.1)],
+            alpha: vec![AlphaRow {
+                points: 10_000,
+                by_noise: vec![(0.01, 0.6), (0.03, 1.1)],
+            }],
         });
         assert_eq!(meta.default_iterations(), 2);
         let json = serde_json::to_string(&meta).unwrap();
@@ -149,7 +154,10 @@ mod tests {
 
         meta.schedule = Some(ScheduleTable {
             iterations: 2,
-            alpha: vec![(0.03, 1.1), (0.01, 0.6)],
+            alpha: vec![AlphaRow {
+                points: 10_000,
+                by_noise: vec![(0.03, 1.1), (0.01, 0.6)],
+            }],
         });
         let json = serde_json::to_string(&meta).unwrap();
         let err = load_bytes(&[], &json, "bad.json", &Device::flex()).unwrap_err();
