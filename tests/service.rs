@@ -635,7 +635,22 @@ fn sigterm_drains_accepted_requests_then_exits() {
         let (url, cloud) = (url.clone(), cloud.clone());
         async move { post(&url, cloud, "application/octet-stream").await.0 }
     });
-    std::thread::sleep(Duration::from_millis(400));
+    // SIGTERM only once the request is accepted: its patches are queued.
+    let metrics = format!("{}/metrics", s.http);
+    let queued = || {
+        rt.block_on(async {
+            let text = reqwest::get(&metrics).await.ok()?.text().await.ok()?;
+            text.lines()
+                .find_map(|l| l.strip_prefix("hybridpf_queue_depth_patches "))
+                .and_then(|v| v.trim().parse::<f64>().ok())
+        })
+        .is_some_and(|depth| depth > 0.0)
+    };
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !queued() {
+        assert!(Instant::now() < deadline, "the request was never queued");
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let pid = s.child.id();
     assert!(
         Command::new("kill")

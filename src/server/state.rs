@@ -17,7 +17,8 @@ pub struct FilterOptions {
     pub iterations: Option<u32>,
 }
 
-pub const MAX_ITERATIONS: u32 = 32;
+/// The most steps a request may ask for (the model crate's bound for schedules too).
+pub const MAX_ITERATIONS: u32 = hybridpf_model::MAX_ITERATIONS as u32;
 
 #[derive(Clone, Copy, Debug)]
 pub struct Limits {

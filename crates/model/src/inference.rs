@@ -48,6 +48,9 @@ impl StepSchedule {
     }
 }
 
+/// The most steps a schedule or a request may ask for.
+pub const MAX_ITERATIONS: usize = 32;
+
 /// A model's own `alpha=auto` schedule, shipped in its description: the step
 /// count and α at knots of the noise level, per cloud size, tuned on training
 /// shapes. Models without one follow the paper's table
@@ -108,14 +111,19 @@ impl ScheduleTable {
 
     /// Why the table cannot be used, if it cannot.
     pub fn check(&self) -> Result<(), String> {
-        if self.iterations == 0 || self.iterations > 64 {
-            return Err(format!("{} iterations (1 to 64)", self.iterations));
+        if self.iterations == 0 || self.iterations > MAX_ITERATIONS {
+            return Err(format!(
+                "{} iterations (1 to {MAX_ITERATIONS})",
+                self.iterations
+            ));
         }
         if self.alpha.is_empty() {
             return Err("no α rows".into());
         }
-        if self.alpha.windows(2).any(|w| w[0].points >= w[1].points) {
-            return Err("α rows must have ascending point counts".into());
+        if self.alpha.first().is_some_and(|r| r.points == 0)
+            || self.alpha.windows(2).any(|w| w[0].points >= w[1].points)
+        {
+            return Err("α rows must have ascending point counts of at least 1".into());
         }
         for row in &self.alpha {
             if row.by_noise.is_empty() {
@@ -246,6 +254,14 @@ mod tests {
             ScheduleTable {
                 iterations: 2,
                 alpha: vec![],
+            },
+            ScheduleTable {
+                iterations: MAX_ITERATIONS + 1,
+                alpha: vec![good.clone()],
+            },
+            ScheduleTable {
+                iterations: 2,
+                alpha: vec![row(0, &[(0.01, 1.0)]), good.clone()],
             },
             ScheduleTable {
                 iterations: 2,

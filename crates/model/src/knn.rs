@@ -11,8 +11,8 @@ use rayon::prelude::*;
 pub fn knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
     let [_, n, c] = x.dims();
     assert!(
-        k < n,
-        "kNN with k = {k} needs more than {k} points per patch, got {n}"
+        k > 0 && k < n,
+        "kNN with k = {k} needs 0 < k and more than {k} points per patch, got {n}"
     );
     let x = x.detach();
     // Centring per patch changes no distance but keeps the matmul form exact to more digits.
@@ -118,6 +118,9 @@ fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 fn smallest_k(row: &[f32], k: usize, best: &mut Vec<(f32, u32)>, out: &mut [i32]) {
     best.clear();
     for (j, &d) in row.iter().enumerate() {
+        // A NaN distance (from non-finite features) is never a neighbour;
+        // total_cmp alone would put negative NaNs first.
+        let d = if d.is_nan() { f32::INFINITY } else { d };
         if best.len() == k {
             // Equal to the current worst loses: the worst has the smaller index.
             if d.total_cmp(&best[k - 1].0).is_ge() {
@@ -224,6 +227,15 @@ mod tests {
                 let kth = |ids: &[i32]| ids.iter().map(|&j| row[j as usize]).fold(0f32, f32::max);
                 let got: Vec<i32> = got.iter().map(|&j| j as i32).collect();
                 assert!(!got.contains(&(i as i32)), "row {r} contains itself");
+                let mut distinct = got.clone();
+                distinct.sort_unstable();
+                distinct.dedup();
+                assert_eq!(distinct.len(), 16, "row {r} repeats a neighbour");
+                assert!(
+                    got.windows(2)
+                        .all(|w| row[w[0] as usize] <= row[w[1] as usize] * (1.0 + 1e-5) + 1e-7),
+                    "row {r} is not nearest first"
+                );
                 let (a, b) = (kth(&got), kth(&want));
                 assert!(
                     (a - b).abs() <= 1e-4 * b.max(1.0),

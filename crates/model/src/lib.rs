@@ -15,6 +15,6 @@ pub mod network;
 pub mod weights;
 
 pub use config::{HybridPfConfig, ParameterCounts, ShortDecoder};
-pub use inference::{AlphaRow, ScheduleTable, StepSchedule, denoise, schedule_for};
+pub use inference::{AlphaRow, MAX_ITERATIONS, ScheduleTable, StepSchedule, denoise, schedule_for};
 pub use network::HybridPf;
 pub use weights::ModelMeta;

@@ -93,7 +93,8 @@ pub struct ValidationArgs {
     pub val_coverage: f64,
     #[arg(long = "val-batch", default_value_t = 16)]
     pub val_batch: usize,
-    /// Steps per patch (default: the model's schedule).
+    /// Steps per patch (default: the schedule's — the model's for `validate`,
+    /// the paper's table during training, whose runs carry no schedule).
     #[arg(long = "val-iterations")]
     pub val_iterations: Option<usize>,
 }
