@@ -102,8 +102,7 @@ impl AppState {
                     "iterations must be at most {MAX_ITERATIONS}"
                 )));
             }
-            Some(n) => Some(n as usize),
-            None => None,
+            n => n.map(|n| n as usize),
         };
         let points = Arc::new(points);
         let schedule = match options.alpha {

@@ -36,7 +36,8 @@ pub fn fused_available(h: &Tensor<3>) -> bool {
     FUSED.with(Cell::get) && !h.is_autodiff() && h.device() == Device::flex()
 }
 
-fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+/// A tensor's values as `f32`s, row-major (shared with the CPU kNN).
+pub(crate) fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data()
         .convert::<f32>()
         .try_into_vec::<f32>()

@@ -1,6 +1,8 @@
 //! The inference step (model-spec §4.3): N iterations of x ← x + α·s(x, E_L(x))
 //! on each patch, every graph rebuilt at each step.
 
+use std::sync::LazyLock;
+
 use burn::prelude::*;
 
 use crate::network::HybridPf;
@@ -34,19 +36,25 @@ impl StepSchedule {
     /// overshooting does more harm than an under-scaled step (a step of 2.0
     /// doubled the CD of a gear at 2 % noise).
     pub fn for_noise(sigma: f64, points: usize) -> Self {
-        let t = ((points.max(1) as f64 / 10_000.0).ln() / 5f64.ln()).clamp(0.0, 1.0);
-        let alpha_at_3 = 1.3 + t * (1.5 - 1.3);
-        let alpha = if sigma <= 0.02 {
-            0.8
-        } else {
-            0.8 + ((sigma - 0.02) / 0.01).min(1.0) * (alpha_at_3 - 0.8)
-        };
-        Self {
-            alpha: alpha as f32,
-            iterations: 4,
-        }
+        PAPER_SCHEDULE.for_noise(sigma, points)
     }
 }
+
+/// The paper's table (model-spec §4.3) as a [`ScheduleTable`]: the schedule
+/// of every model whose description carries none.
+pub static PAPER_SCHEDULE: LazyLock<ScheduleTable> = LazyLock::new(|| ScheduleTable {
+    iterations: 4,
+    alpha: vec![
+        AlphaRow {
+            points: 10_000,
+            by_noise: vec![(0.02, 0.8), (0.03, 1.3)],
+        },
+        AlphaRow {
+            points: 50_000,
+            by_noise: vec![(0.02, 0.8), (0.03, 1.5)],
+        },
+    ],
+});
 
 /// The most steps a schedule or a request may ask for.
 pub const MAX_ITERATIONS: usize = 32;
@@ -54,7 +62,7 @@ pub const MAX_ITERATIONS: usize = 32;
 /// A model's own `alpha=auto` schedule, shipped in its description: the step
 /// count and α at knots of the noise level, per cloud size, tuned on training
 /// shapes. Models without one follow the paper's table
-/// ([`StepSchedule::for_noise`]), which was tuned for the paper's network;
+/// ([`PAPER_SCHEDULE`]), which was tuned for the paper's network;
 /// ours is trained to predict the whole displacement to the surface, so it
 /// wants fewer, larger steps.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -153,10 +161,7 @@ pub fn schedule_for(
     points: usize,
     iterations: Option<usize>,
 ) -> StepSchedule {
-    let schedule = match table {
-        Some(table) => table.for_noise(sigma, points),
-        None => StepSchedule::for_noise(sigma, points),
-    };
+    let schedule = table.unwrap_or(&PAPER_SCHEDULE).for_noise(sigma, points);
     StepSchedule {
         iterations: iterations.unwrap_or(schedule.iterations),
         ..schedule

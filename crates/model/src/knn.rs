@@ -3,6 +3,8 @@
 use burn::prelude::*;
 use rayon::prelude::*;
 
+use crate::cpu::floats;
+
 /// The `k` nearest neighbours of every point of every patch, the point itself
 /// excluded (the reference asks for k + 1 and removes the self loop by index;
 /// masking the diagonal is the same whenever fewer than k + 1 points coincide
@@ -101,13 +103,6 @@ fn cpu_knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
         );
     }
     Tensor::from_data(TensorData::new(idx, [b, n, k]), &device)
-}
-
-fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .expect("float32 values")
 }
 
 /// Writes the indices of the `out.len()` smallest entries of `row` into

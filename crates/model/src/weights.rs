@@ -10,8 +10,7 @@ use burn::tensor::Bytes;
 use thiserror::Error;
 
 use crate::config::HybridPfConfig;
-use crate::inference::{ScheduleTable, StepSchedule};
-
+use crate::inference::{PAPER_SCHEDULE, ScheduleTable};
 use crate::network::HybridPf;
 
 #[derive(Debug, Error)]
@@ -52,9 +51,7 @@ impl ModelMeta {
 
     /// Steps per patch when the request names none.
     pub fn default_iterations(&self) -> usize {
-        self.schedule
-            .as_ref()
-            .map_or(StepSchedule::default().iterations, |t| t.iterations)
+        self.schedule.as_ref().unwrap_or(&PAPER_SCHEDULE).iterations
     }
 }
 

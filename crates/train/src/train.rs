@@ -168,8 +168,8 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         let mut config = run.config().map_err(|e| e.to_string())?;
         let (model, optimizer, state) =
             run.resume(optimizer, &device).map_err(|e| e.to_string())?;
-        if let Some(lr) = args.lr.filter(|&lr| lr != config.lr_at(state.step)) {
-            let before = config.lr_at(state.step);
+        let before = config.lr_at(state.step);
+        if let Some(lr) = args.lr.filter(|&lr| lr != before) {
             config.change_lr(state.step, lr);
             run.start(&config).map_err(|e| e.to_string())?;
             eprintln!("learning rate {before} → {lr} after step {}", state.step);
