@@ -64,8 +64,8 @@ fn cpu_knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
     if c <= 4 {
         let xs = floats(x);
         idx.par_chunks_mut(k).enumerate().for_each_init(
-            || (Vec::with_capacity(n), Vec::with_capacity(k)),
-            |(row, best), (r, out)| {
+            || (Vec::with_capacity(n), Selection::default()),
+            |(row, selection), (r, out)| {
                 let (patch, i) = (r / n, r % n);
                 let points = &xs[patch * n * c..(patch + 1) * n * c];
                 let xi = &points[i * c..(i + 1) * c];
@@ -79,15 +79,15 @@ fn cpu_knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
                     d
                 }));
                 row[i] += SELF_DISTANCE;
-                smallest_k(row, k, best, out);
+                smallest_k(row, k, selection, out);
             },
         );
     } else {
         let sq = floats((x.clone() * x.clone()).sum_dim(2)); // [B, N]
         let gram = floats(x.clone().matmul(x.swap_dims(1, 2))); // [B, N, N]
         idx.par_chunks_mut(k).enumerate().for_each_init(
-            || (Vec::with_capacity(n), Vec::with_capacity(k)),
-            |(row, best), (r, out)| {
+            || (Vec::with_capacity(n), Selection::default()),
+            |(row, selection), (r, out)| {
                 let (patch, i) = (r / n, r % n);
                 let sq = &sq[patch * n..(patch + 1) * n];
                 row.clear();
@@ -98,37 +98,66 @@ fn cpu_knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
                         .map(|(g, sq_j)| sq[i] + sq_j - g * 2.0),
                 );
                 row[i] += SELF_DISTANCE;
-                smallest_k(row, k, best, out);
+                smallest_k(row, k, selection, out);
             },
         );
     }
     Tensor::from_data(TensorData::new(idx, [b, n, k]), &device)
 }
 
+/// Reused buffers of [`smallest_k`].
+#[derive(Default)]
+struct Selection {
+    keys: Vec<i32>,
+    minima: Vec<i32>,
+    best: Vec<(i32, u32)>,
+}
+
 /// Writes the indices of the `out.len()` smallest entries of `row` into
 /// `out`, smallest first, ties by index (as a stable sort would order them).
-/// One pass keeping the k best seen so far in order: after the first few
-/// hundred entries almost every entry fails the single comparison with the
-/// current k-th best, so a 1000-entry row costs little more than a scan.
-fn smallest_k(row: &[f32], k: usize, best: &mut Vec<(f32, u32)>, out: &mut [i32]) {
-    best.clear();
-    for (j, &d) in row.iter().enumerate() {
-        // A NaN distance (from non-finite features) is never a neighbour;
-        // total_cmp alone would put negative NaNs first.
-        let d = if d.is_nan() { f32::INFINITY } else { d };
-        if best.len() == k {
-            // Equal to the current worst loses: the worst has the smaller index.
-            if d.total_cmp(&best[k - 1].0).is_ge() {
-                continue;
-            }
-            best.pop();
-        }
-        let at = best.partition_point(|(b, _)| b.total_cmp(&d).is_le());
-        best.insert(at, (d, j as u32));
+///
+/// The row is cut into at least 4k groups; the k-th smallest group minimum
+/// bounds the k-th smallest entry from above (k distinct entries lie at or
+/// below it), so every entry of the answer, ties at the k-th included, is at
+/// or below that bound, and only those few are sorted. Two passes over the
+/// row and a selection over the group minima; keeping the k best in order
+/// while scanning instead shifts most of the first few hundred entries in
+/// (the kNN graphs took 16 % of a filter run that way, see models/README.md).
+fn smallest_k(row: &[f32], k: usize, s: &mut Selection, out: &mut [i32]) {
+    let k = k.min(row.len());
+    if k == 0 {
+        return;
     }
-    for (o, &(_, j)) in out.iter_mut().zip(best.iter()) {
+    s.keys.clear();
+    s.keys.extend(row.iter().map(|&d| order_key(d)));
+    let group = (row.len() / (4 * k)).max(1);
+    s.minima.clear();
+    s.minima
+        .extend(s.keys.chunks(group).map(|g| g.iter().copied().fold(i32::MAX, i32::min)));
+    let bound = *s.minima.select_nth_unstable(k - 1).1;
+    s.best.clear();
+    s.best.extend(
+        s.keys
+            .iter()
+            .enumerate()
+            .filter(|&(_, &key)| key <= bound)
+            .map(|(j, &key)| (key, j as u32)),
+    );
+    // (key, index) pairs sort as (distance, index).
+    s.best.sort_unstable();
+    for (o, &(_, j)) in out.iter_mut().zip(&s.best) {
         *o = j as i32;
     }
+}
+
+/// An integer that orders as `f32::total_cmp` orders the distance, with NaN
+/// (from non-finite features) mapped to +∞ so it is never a neighbour
+/// (total_cmp alone would put negative NaNs first).
+#[inline(always)]
+fn order_key(d: f32) -> i32 {
+    let d = if d.is_nan() { f32::INFINITY } else { d };
+    let bits = d.to_bits() as i32;
+    bits ^ (((bits >> 31) as u32) >> 1) as i32
 }
 
 /// Gathers neighbour rows: `values` [B, N, C], `idx` [B, N, K] → [B, N, K, C].
@@ -180,10 +209,25 @@ mod tests {
                     })
                     .collect();
                 let mut out = vec![0i32; k];
-                smallest_k(&row, k, &mut Vec::new(), &mut out);
+                smallest_k(&row, k, &mut Selection::default(), &mut out);
                 assert_eq!(out, sorted_k(&row, k), "m = {m}, k = {k}");
             }
         }
+    }
+
+    #[test]
+    fn nan_distances_are_never_neighbours() {
+        let mut row: Vec<f32> = (0..100).map(|j| j as f32).collect();
+        row[3] = f32::NAN;
+        row[5] = -f32::NAN;
+        row[60] = -0.0;
+        let mut out = vec![0i32; 4];
+        smallest_k(&row, 4, &mut Selection::default(), &mut out);
+        // -0.0 orders before +0.0, as total_cmp orders them.
+        assert_eq!(out, vec![60, 0, 1, 2]);
+        let mut all = vec![0i32; 99];
+        smallest_k(&row, 99, &mut Selection::default(), &mut all);
+        assert_eq!(&all[97..], &[99, 3], "NaNs come last, by index");
     }
 
     #[test]
