@@ -48,6 +48,24 @@ impl ModelDenoiser {
             device,
         }
     }
+
+    /// The network on one batch of equally sized patches, as flat xyz values.
+    fn run(
+        &self,
+        patches: &[Vec<[f32; 3]>],
+        schedule: StepSchedule,
+    ) -> Result<Vec<f32>, DenoiseError> {
+        let n = patches[0].len();
+        let flat: Vec<f32> = patches
+            .iter()
+            .flat_map(|p| p.iter().flat_map(|q| *q))
+            .collect();
+        let x = Tensor::<3>::from_data(TensorData::new(flat, [patches.len(), n, 3]), &self.device);
+        denoise(&self.model, x, schedule)
+            .into_data()
+            .try_to_vec::<f32>()
+            .map_err(|e| DenoiseError::Backend(format!("{e:?}")))
+    }
 }
 
 impl PatchDenoiser for ModelDenoiser {
@@ -69,19 +87,59 @@ impl PatchDenoiser for ModelDenoiser {
             // Too few points for a kNN graph: nothing to denoise against.
             return Ok(patches.to_vec());
         }
-        let flat: Vec<f32> = patches
-            .iter()
-            .flat_map(|p| p.iter().flat_map(|q| *q))
-            .collect();
-        let x = Tensor::<3>::from_data(TensorData::new(flat, [patches.len(), n, 3]), &self.device);
-        let out = denoise(&self.model, x, schedule);
-        let values: Vec<f32> = out
-            .into_data()
-            .try_to_vec::<f32>()
-            .map_err(|e| DenoiseError::Backend(format!("{e:?}")))?;
+        let values = if self.device == Device::flex() && patches.len() >= 2 {
+            // Two half batches at once on the CPU: each forward has stretches
+            // on one thread (tensor copies, element-wise ops) that leave the
+            // other core idle; the other half fills them.
+            let (a, b) = patches.split_at(patches.len() / 2);
+            let (a, b) = rayon::join(|| self.run(a, schedule), || self.run(b, schedule));
+            let mut values = a?;
+            values.extend(b?);
+            values
+        } else {
+            self.run(patches, schedule)?
+        };
         Ok(values
             .chunks_exact(n * 3)
             .map(|c| c.chunks_exact(3).map(|q| [q[0], q[1], q[2]]).collect())
             .collect())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use hybridpf_model::HybridPfConfig;
+
+    #[test]
+    fn half_batches_come_back_in_patch_order() {
+        let device = Device::flex();
+        let mut denoiser = ModelDenoiser::new(HybridPfConfig::fast().init(&device), device);
+        let patch = |shift: f32| -> Vec<[f32; 3]> {
+            (0..40)
+                .map(|i| {
+                    let t = i as f32 * 0.37 + shift;
+                    [t.sin() * 0.1, t.cos() * 0.1, (t * 0.5).sin() * 0.05]
+                })
+                .collect()
+        };
+        let patches: Vec<Vec<[f32; 3]>> = (0..5).map(|p| patch(p as f32)).collect();
+        let schedule = StepSchedule {
+            alpha: 1.0,
+            iterations: 2,
+        };
+        let batched = denoiser.denoise(&patches, schedule).unwrap();
+        assert_eq!(batched.len(), patches.len());
+        for (p, out) in patches.iter().zip(&batched) {
+            let alone = denoiser.denoise(std::slice::from_ref(p), schedule).unwrap();
+            assert_eq!(alone[0].len(), out.len());
+            let worst = alone[0]
+                .iter()
+                .zip(out)
+                .flat_map(|(a, b)| (0..3).map(move |c| (a[c] - b[c]).abs()))
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "{worst}");
+            assert_ne!(&alone[0], p, "the network moved the points");
+        }
     }
 }
