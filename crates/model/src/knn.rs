@@ -122,7 +122,7 @@ struct Selection {
 /// or below that bound, and only those few are sorted. Two passes over the
 /// row and a selection over the group minima; keeping the k best in order
 /// while scanning instead shifts most of the first few hundred entries in
-/// (the kNN graphs took 16 % of a filter run that way, see models/README.md).
+/// (16 % of a filter run's profile that way, about 10 % now).
 fn smallest_k(row: &[f32], k: usize, s: &mut Selection, out: &mut [i32]) {
     let k = k.min(row.len());
     if k == 0 {
