@@ -60,49 +60,58 @@ const SELF_DISTANCE: f32 = 1e30;
 fn cpu_knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
     let [b, n, c] = x.dims();
     let device = x.device();
-    let mut idx = vec![0i32; b * n * k];
-    if c <= 4 {
+    let idx = if c <= 4 {
         let xs = floats(x);
-        idx.par_chunks_mut(k).enumerate().for_each_init(
-            || (Vec::with_capacity(n), Selection::default()),
-            |(row, selection), (r, out)| {
-                let (patch, i) = (r / n, r % n);
-                let points = &xs[patch * n * c..(patch + 1) * n * c];
-                let xi = &points[i * c..(i + 1) * c];
-                row.clear();
-                row.extend(points.chunks_exact(c).map(|xj| {
-                    let mut d = 0.0f32;
-                    for (a, b) in xi.iter().zip(xj) {
-                        let diff = a - b;
-                        d += diff * diff;
-                    }
-                    d
-                }));
-                row[i] += SELF_DISTANCE;
-                smallest_k(row, k, selection, out);
-            },
-        );
+        select_rows(b, n, k, |patch, i, row| {
+            let points = &xs[patch * n * c..(patch + 1) * n * c];
+            let xi = &points[i * c..(i + 1) * c];
+            row.extend(points.chunks_exact(c).map(|xj| {
+                let mut d = 0.0f32;
+                for (a, b) in xi.iter().zip(xj) {
+                    let diff = a - b;
+                    d += diff * diff;
+                }
+                d
+            }));
+        })
     } else {
         let sq = floats((x.clone() * x.clone()).sum_dim(2)); // [B, N]
         let gram = floats(x.clone().matmul(x.swap_dims(1, 2))); // [B, N, N]
-        idx.par_chunks_mut(k).enumerate().for_each_init(
-            || (Vec::with_capacity(n), Selection::default()),
-            |(row, selection), (r, out)| {
-                let (patch, i) = (r / n, r % n);
-                let sq = &sq[patch * n..(patch + 1) * n];
-                row.clear();
-                row.extend(
-                    gram[r * n..(r + 1) * n]
-                        .iter()
-                        .zip(sq)
-                        .map(|(g, sq_j)| sq[i] + sq_j - g * 2.0),
-                );
-                row[i] += SELF_DISTANCE;
-                smallest_k(row, k, selection, out);
-            },
-        );
-    }
+        select_rows(b, n, k, |patch, i, row| {
+            let sq = &sq[patch * n..(patch + 1) * n];
+            let r = patch * n + i;
+            row.extend(
+                gram[r * n..(r + 1) * n]
+                    .iter()
+                    .zip(sq)
+                    .map(|(g, sq_j)| sq[i] + sq_j - g * 2.0),
+            );
+        })
+    };
     Tensor::from_data(TensorData::new(idx, [b, n, k]), &device)
+}
+
+/// The k nearest of every point of `b` patches of `n`: `distances(patch, i,
+/// row)` appends point i's distances to every point of its patch to `row`;
+/// the point itself is then excluded and the row selected.
+fn select_rows(
+    b: usize,
+    n: usize,
+    k: usize,
+    distances: impl Fn(usize, usize, &mut Vec<f32>) + Sync,
+) -> Vec<i32> {
+    let mut idx = vec![0i32; b * n * k];
+    idx.par_chunks_mut(k).enumerate().for_each_init(
+        || (Vec::with_capacity(n), Selection::default()),
+        |(row, selection), (r, out)| {
+            let (patch, i) = (r / n, r % n);
+            row.clear();
+            distances(patch, i, row);
+            row[i] += SELF_DISTANCE;
+            smallest_k(row, k, selection, out);
+        },
+    );
+    idx
 }
 
 /// Reused buffers of [`smallest_k`].
@@ -132,8 +141,11 @@ fn smallest_k(row: &[f32], k: usize, s: &mut Selection, out: &mut [i32]) {
     s.keys.extend(row.iter().map(|&d| order_key(d)));
     let group = (row.len() / (4 * k)).max(1);
     s.minima.clear();
-    s.minima
-        .extend(s.keys.chunks(group).map(|g| g.iter().copied().fold(i32::MAX, i32::min)));
+    s.minima.extend(
+        s.keys
+            .chunks(group)
+            .map(|g| g.iter().copied().fold(i32::MAX, i32::min)),
+    );
     let bound = *s.minima.select_nth_unstable(k - 1).1;
     s.best.clear();
     s.best.extend(

@@ -12,13 +12,13 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+use hybridpf_engine::PatchConfig;
+use hybridpf_pointcloud::noise::NoiseKind;
 
 /// Inference frees and reallocates multi-megabyte buffers every layer; glibc
 /// returns them to the kernel and faults them back in each time.
 #[global_allocator]
 static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
-use hybridpf_engine::PatchConfig;
-use hybridpf_pointcloud::noise::NoiseKind;
 
 #[derive(Parser)]
 #[command(
