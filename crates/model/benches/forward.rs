@@ -1,6 +1,8 @@
 //! CPU (flex) throughput and peak heap of one score evaluation s(x) for
 //! batches of 1, 8 and 32 patches of 1000 points, per preset.
-//! `cargo bench --workspace --features wgpu --bench forward [-- PRESET ...]`
+//! `cargo bench --workspace --features wgpu --bench forward [-- PRESET ...]`;
+//! `PRESET:rRkK` (e.g. `lite:r64k16`) factors E_L's third layer to rank R on
+//! K neighbours (the shipped model's [`hybridpf_model::CheapConv`]).
 //! (HYBRIDPF_BENCH_BATCHES=1,8,32 by default). A default filter run takes 4
 //! such steps per patch. Each row is timed with the fused CPU EdgeConv kernel
 //! (the serving path) and with plain tensor ops.
@@ -37,7 +39,7 @@ fn main() {
         .map(|b| b.trim().parse().expect("HYBRIDPF_BENCH_BATCHES: numbers"))
         .collect();
     for name in presets {
-        let config = HybridPfConfig::preset(name).expect("known preset");
+        let config = config_named(name);
         let model = config.init(&device);
         let gmac = config.inference_macs(1000) as f64 / 1e9;
         for &batch in &batches {
@@ -72,4 +74,21 @@ fn main() {
             );
         }
     }
+}
+
+/// `PRESET` or `PRESET:rRANKkK`.
+fn config_named(name: &str) -> HybridPfConfig {
+    let (preset, cheap) = name.split_once(':').unwrap_or((name, ""));
+    let config = HybridPfConfig::preset(preset).expect("known preset");
+    if cheap.is_empty() {
+        return config;
+    }
+    let (rank, k) = cheap
+        .strip_prefix('r')
+        .and_then(|c| c.split_once('k'))
+        .expect("PRESET:rRANKkK");
+    config.with_long_conv3(Some(hybridpf_model::CheapConv {
+        rank: rank.parse().expect("rank"),
+        k: k.parse().expect("k"),
+    }))
 }

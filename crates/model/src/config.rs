@@ -38,6 +38,18 @@ pub struct HybridPfConfig {
     /// Dropout after the ReLUs of the fully connected decoders (training only).
     #[config(default = 0.1)]
     pub dropout: f64,
+    /// E_L's third EdgeConv, made cheaper for serving (distilled from a full
+    /// one by `hybridpf-train --teacher`); `None`: the published layer.
+    #[config(default = "None")]
+    pub long_conv3: Option<CheapConv>,
+}
+
+/// A cheaper third EdgeConv: its per-edge c × c Linear factored through
+/// `rank` channels (two Linears of c × rank), on `k` neighbours.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct CheapConv {
+    pub rank: usize,
+    pub k: usize,
 }
 
 impl HybridPfConfig {
@@ -91,20 +103,25 @@ impl HybridPfConfig {
             // Edge MLP (2·c_in → c_out → c_out) and the self branch (c_in → c_out).
             3 * c_in * c_out + c_out * c_out + 3 * c_out
         }
-        fn encoder(c_in: usize, w: [usize; 3]) -> usize {
-            edge_conv(c_in, w[0]) + edge_conv(w[0], w[1]) + edge_conv(w[0] + w[1], w[2])
+        fn encoder(c_in: usize, w: [usize; 3], cheap: Option<CheapConv>) -> usize {
+            let conv3 = match cheap {
+                // The c × c Linear becomes c × rank (no bias) and rank × c (bias).
+                Some(c) => edge_conv(w[0] + w[1], w[2]) - w[2] * w[2] + 2 * w[2] * c.rank,
+                None => edge_conv(w[0] + w[1], w[2]),
+            };
+            edge_conv(c_in, w[0]) + edge_conv(w[0], w[1]) + conv3
         }
         fn fc_decoder(c_in: usize, h: [usize; 2]) -> usize {
             (c_in * h[0] + h[0]) + 2 * h[0] + (h[0] * h[1] + h[1]) + 2 * h[1] + (h[1] * 3 + 3)
         }
-        let long_encoder = encoder(3, self.long_widths);
+        let long_encoder = encoder(3, self.long_widths, self.long_conv3);
         let long_decoder = fc_decoder(self.long_widths[2], self.long_decoder_hidden);
         let short_in = 3 + if self.long_conditioning {
             self.long_widths[2]
         } else {
             0
         };
-        let short_encoder = encoder(short_in, self.short_widths);
+        let short_encoder = encoder(short_in, self.short_widths, None);
         let [d1, d2] = self.short_decoder_widths;
         let short_decoder = match self.short_decoder {
             ShortDecoder::EdgeConv => {
@@ -134,10 +151,17 @@ impl HybridPfConfig {
             3 * n * c_in * c_out + n * k * c_out * c_out
         };
         let knn = |c: usize| n * n * c as u64;
-        let encoder = |c_in: usize, w: [usize; 3], first_graph: bool| {
+        let encoder = |c_in: usize, w: [usize; 3], first_graph: bool, cheap: Option<CheapConv>| {
+            let conv3 = match cheap {
+                Some(c) => {
+                    let (c_in, c_out, r) = ((w[0] + w[1]) as u64, w[2] as u64, c.rank as u64);
+                    3 * n * c_in * c_out + n * c.k as u64 * 2 * c_out * r
+                }
+                None => edge_conv(w[0] + w[1], w[2]),
+            };
             edge_conv(c_in, w[0])
                 + edge_conv(w[0], w[1])
-                + edge_conv(w[0] + w[1], w[2])
+                + conv3
                 + if first_graph { knn(3) } else { 0 }
                 + knn(w[0])
                 + knn(w[1])
@@ -160,8 +184,8 @@ impl HybridPfConfig {
                 n * (self.short_widths[2] * d1 + d1 * d2 + d2 * 3) as u64
             }
         };
-        encoder(3, self.long_widths, true)
-            + encoder(short_in, self.short_widths, false)
+        encoder(3, self.long_widths, true, self.long_conv3)
+            + encoder(short_in, self.short_widths, false, None)
             + short_decoder
     }
 }
@@ -197,10 +221,38 @@ mod tests {
     #[test]
     fn configs_round_trip_through_json() {
         for name in HybridPfConfig::PRESETS {
-            let c = HybridPfConfig::preset(name).unwrap().v1().baseline_score();
-            let json = serde_json::to_string(&c).unwrap();
-            let back: HybridPfConfig = serde_json::from_str(&json).unwrap();
-            assert_eq!(back, c);
+            let plain = HybridPfConfig::preset(name).unwrap();
+            let cheap = plain
+                .clone()
+                .with_long_conv3(Some(CheapConv { rank: 64, k: 16 }));
+            for c in [plain.v1().baseline_score(), cheap] {
+                let json = serde_json::to_string(&c).unwrap();
+                let back: HybridPfConfig = serde_json::from_str(&json).unwrap();
+                assert_eq!(back, c);
+            }
         }
+        // Configs written before the cheaper third layer existed still load.
+        let mut json = serde_json::to_value(HybridPfConfig::lite()).unwrap();
+        json.as_object_mut().unwrap().remove("long_conv3");
+        let old: HybridPfConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(old, HybridPfConfig::lite());
+    }
+
+    #[test]
+    fn a_cheap_third_layer_cuts_the_counted_work() {
+        let lite = HybridPfConfig::lite();
+        let cheap = lite
+            .clone()
+            .with_long_conv3(Some(CheapConv { rank: 64, k: 16 }));
+        // E_L conv3's per-edge Linear: 32 · 256 · 256 per point, now 16 · 2 · 256 · 64.
+        let saved = 1000 * (32 * 256 * 256 - 16 * 2 * 256 * 64);
+        assert_eq!(
+            lite.inference_macs(1000) - cheap.inference_macs(1000),
+            saved
+        );
+        assert_eq!(
+            lite.parameter_counts().inference - cheap.parameter_counts().inference,
+            256 * 256 - 2 * 256 * 64
+        );
     }
 }

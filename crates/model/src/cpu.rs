@@ -46,11 +46,13 @@ pub(crate) fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
 
 /// max_j act(W₂·ReLU(centre_i + neighbour_j) + b₂) + node_i for every point i,
 /// j over its `neighbours` row. `centre`, `neighbour`, `node`: [B, N, C];
-/// `neighbours`: [B, N, k] indices into each patch.
+/// `neighbours`: [B, N, k] indices into each patch. With `edge_down`, W₂ is
+/// the product of its two factors (C → rank → C), applied one after the other.
 pub fn edge_max(
     centre: Tensor<3>,
     neighbour: Tensor<3>,
     neighbours: &Tensor<3, Int>,
+    edge_down: Option<&Linear>,
     edge_out: &Linear,
     activation: bool,
     node: Tensor<3>,
@@ -66,8 +68,16 @@ pub fn edge_max(
         .convert::<i64>()
         .try_into_vec::<i64>()
         .expect("integer indices");
-    let weight = floats(edge_out.weight.val()); // [C_in = C, C_out = C], row-major
-    assert_eq!(weight.len(), c * c, "the second edge Linear is square");
+    // Row-major [C_in, C_out] weights: C × C, or C × rank and rank × C.
+    let down = edge_down.map(|d| floats(d.weight.val()));
+    let rank = down.as_ref().map_or(c, |d| d.len() / c);
+    let weight = floats(edge_out.weight.val());
+    assert_eq!(
+        weight.len(),
+        rank * c,
+        "the second edge Linear maps rank → C"
+    );
+    assert!(down.as_ref().is_none_or(|d| d.len() == c * rank));
     let bias = edge_out
         .bias
         .as_ref()
@@ -76,8 +86,16 @@ pub fn edge_max(
 
     let mut out = vec![0.0f32; b * n * c];
     out.par_chunks_mut(POINTS * c).enumerate().for_each_init(
-        || (vec![0.0f32; POINTS * k * c], vec![0.0f32; POINTS * k * c]),
-        |(edges, product), (chunk, out)| {
+        || {
+            let rows = POINTS * k;
+            let mid = if down.is_some() { rows * rank } else { 0 };
+            (
+                vec![0.0f32; rows * c],
+                vec![0.0f32; mid],
+                vec![0.0f32; rows * c],
+            )
+        },
+        |(edges, mid, product), (chunk, out)| {
             let first = chunk * POINTS;
             let points = out.len() / c;
             for p in 0..points {
@@ -94,31 +112,12 @@ pub fn edge_max(
                 }
             }
             let rows = points * k;
-            // SAFETY: `edges` and `product` hold `rows × c` floats, `weight`
-            // `c × c`, all row-major (column stride 1, row stride c), and the
-            // three do not overlap.
-            unsafe {
-                gemm::gemm(
-                    rows,
-                    c,
-                    c,
-                    product.as_mut_ptr(),
-                    1,
-                    c as isize,
-                    false,
-                    edges.as_ptr(),
-                    1,
-                    c as isize,
-                    weight.as_ptr(),
-                    1,
-                    c as isize,
-                    0.0,
-                    1.0,
-                    false,
-                    false,
-                    false,
-                    gemm::Parallelism::None,
-                );
+            match &down {
+                Some(down) => {
+                    row_major_gemm(rows, c, rank, edges, down, mid);
+                    row_major_gemm(rows, rank, c, mid, &weight, product);
+                }
+                None => row_major_gemm(rows, c, c, edges, &weight, product),
             }
             for p in 0..points {
                 let i = first + p;
@@ -143,6 +142,37 @@ pub fn edge_max(
     Tensor::from_data(TensorData::new(out, [b, n, c]), &device)
 }
 
+/// out[..rows × n] = a[..rows × inner] · b (inner × n), all row-major.
+fn row_major_gemm(rows: usize, inner: usize, n: usize, a: &[f32], b: &[f32], out: &mut [f32]) {
+    assert!(a.len() >= rows * inner && b.len() == inner * n && out.len() >= rows * n);
+    // SAFETY: the assertion bounds every access: `a` holds rows × inner
+    // floats, `b` inner × n, `out` rows × n, all row-major (column stride 1,
+    // row stride = width); `out` is a unique borrow, so it overlaps neither.
+    unsafe {
+        gemm::gemm(
+            rows,
+            n,
+            inner,
+            out.as_mut_ptr(),
+            1,
+            n as isize,
+            false,
+            a.as_ptr(),
+            1,
+            inner as isize,
+            b.as_ptr(),
+            1,
+            n as isize,
+            0.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::None,
+        );
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -152,7 +182,9 @@ mod tests {
     #[test]
     fn the_fused_kernel_matches_the_tensor_ops() {
         let device = Device::flex();
-        for config in [HybridPfConfig::fast(), HybridPfConfig::lite()] {
+        let cheap =
+            HybridPfConfig::lite().with_long_conv3(Some(crate::CheapConv { rank: 24, k: 12 }));
+        for config in [HybridPfConfig::fast(), HybridPfConfig::lite(), cheap] {
             let model = config.init(&device);
             let x = Tensor::<3>::random([3, 200, 3], Distribution::Normal(0.0, 0.1), &device);
             let fused = floats(model.score(x.clone()));

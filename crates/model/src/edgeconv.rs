@@ -14,13 +14,21 @@ pub struct EdgeConvConfig {
     /// ReLU after the edge MLP and on the self branch; off for the last encoder layer.
     #[config(default = true)]
     pub activation: bool,
+    /// Factor the second edge Linear through this many channels (c_out → rank → c_out).
+    #[config(default = "None")]
+    pub rank: Option<usize>,
 }
 
 impl EdgeConvConfig {
     pub fn init(&self, device: &Device) -> EdgeConv {
         EdgeConv {
             edge_in: LinearConfig::new(2 * self.c_in, self.c_out).init(device),
-            edge_out: LinearConfig::new(self.c_out, self.c_out).init(device),
+            edge_down: self.rank.map(|r| {
+                LinearConfig::new(self.c_out, r)
+                    .with_bias(false)
+                    .init(device)
+            }),
+            edge_out: LinearConfig::new(self.rank.unwrap_or(self.c_out), self.c_out).init(device),
             node: LinearConfig::new(self.c_in, self.c_out).init(device),
             activation: self.activation,
             c_in: self.c_in,
@@ -32,7 +40,9 @@ impl EdgeConvConfig {
 pub struct EdgeConv {
     /// First edge Linear, on [h_i ‖ h_j − h_i] (2·c_in → c_out): the reference's `mlp.0`.
     pub edge_in: Linear,
-    /// Second edge Linear (c_out → c_out): `mlp.2`.
+    /// In a factored layer, the second edge Linear's first factor (c_out → rank, no bias).
+    pub edge_down: Option<Linear>,
+    /// Second edge Linear (c_out → c_out, or rank → c_out when factored): `mlp.2`.
     pub edge_out: Linear,
     /// Self branch (c_in → c_out): `lin`.
     pub node: Linear,
@@ -59,12 +69,17 @@ impl EdgeConv {
                 centre,
                 neighbour,
                 neighbours,
+                self.edge_down.as_ref(),
                 &self.edge_out,
                 self.activation,
                 node,
             );
         }
         let edges = relu(centre.unsqueeze_dim::<4>(2) + gather_neighbours(neighbour, neighbours));
+        let edges = match &self.edge_down {
+            Some(down) => down.forward(edges),
+            None => edges,
+        };
         let mut edges = self.edge_out.forward(edges);
         if self.activation {
             edges = relu(edges);

@@ -4,6 +4,7 @@
 
 use burn::prelude::*;
 
+use crate::config::CheapConv;
 use crate::edgeconv::{EdgeConv, EdgeConvConfig};
 use crate::knn::knn;
 
@@ -12,6 +13,9 @@ pub struct FeatureEncoderConfig {
     pub c_in: usize,
     pub widths: [usize; 3],
     pub k: usize,
+    /// A cheaper third layer (factored edge Linear, its own k).
+    #[config(default = "None")]
+    pub conv3: Option<CheapConv>,
 }
 
 impl FeatureEncoderConfig {
@@ -22,8 +26,10 @@ impl FeatureEncoderConfig {
             conv2: EdgeConvConfig::new(w1, w2).init(device),
             conv3: EdgeConvConfig::new(w1 + w2, w3)
                 .with_activation(false)
+                .with_rank(self.conv3.map(|c| c.rank))
                 .init(device),
             k: self.k,
+            k3: self.conv3.map_or(self.k, |c| c.k),
         }
     }
 }
@@ -33,7 +39,10 @@ pub struct FeatureEncoder {
     pub conv1: EdgeConv,
     pub conv2: EdgeConv,
     pub conv3: EdgeConv,
+    /// Neighbours in the first two layers' graphs.
     pub k: usize,
+    /// Neighbours in the third layer's graph.
+    pub k3: usize,
 }
 
 /// Every intermediate of one encoder pass (the parity test checks each).
@@ -61,7 +70,7 @@ impl FeatureEncoder {
         graph3: Option<Tensor<3, Int>>,
     ) -> EncoderOutput {
         let h2 = self.conv2.forward(h1.clone(), &graph2);
-        let graph3 = graph3.unwrap_or_else(|| knn(h2.clone(), self.k));
+        let graph3 = graph3.unwrap_or_else(|| knn(h2.clone(), self.k3));
         let features = self
             .conv3
             .forward(Tensor::cat(vec![h1.clone(), h2.clone()], 2), &graph3);

@@ -8,13 +8,14 @@ pub mod cpu;
 pub mod decoder;
 pub mod edgeconv;
 pub mod encoder;
+pub mod factor;
 pub mod import;
 pub mod inference;
 pub mod knn;
 pub mod network;
 pub mod weights;
 
-pub use config::{HybridPfConfig, ParameterCounts, ShortDecoder};
+pub use config::{CheapConv, HybridPfConfig, ParameterCounts, ShortDecoder};
 pub use inference::{AlphaRow, MAX_ITERATIONS, ScheduleTable, StepSchedule, denoise, schedule_for};
 pub use network::HybridPf;
 pub use weights::ModelMeta;

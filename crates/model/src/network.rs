@@ -55,7 +55,9 @@ impl HybridPfConfig {
             ),
         };
         HybridPf {
-            long_encoder: FeatureEncoderConfig::new(3, self.long_widths, self.k).init(device),
+            long_encoder: FeatureEncoderConfig::new(3, self.long_widths, self.k)
+                .with_conv3(self.long_conv3)
+                .init(device),
             long_decoder: FcDecoderConfig::new(self.long_widths[2], self.long_decoder_hidden)
                 .with_dropout(self.dropout)
                 .init(device),
@@ -122,6 +124,9 @@ mod tests {
                 HybridPfConfig::preset(name).unwrap(),
                 HybridPfConfig::preset(name).unwrap().v1(),
                 HybridPfConfig::preset(name).unwrap().baseline_score(),
+                HybridPfConfig::preset(name)
+                    .unwrap()
+                    .with_long_conv3(Some(crate::CheapConv { rank: 8, k: 8 })),
             ] {
                 let model = config.init(&device);
                 // burn also counts BatchNorm running mean and variance: 2 per channel.
@@ -153,6 +158,9 @@ mod tests {
                 HybridPfConfig::preset(name).unwrap(),
                 HybridPfConfig::preset(name).unwrap().v1(),
                 HybridPfConfig::preset(name).unwrap().baseline_score(),
+                HybridPfConfig::preset(name)
+                    .unwrap()
+                    .with_long_conv3(Some(crate::CheapConv { rank: 8, k: 8 })),
             ] {
                 let model = config.init(&device);
                 let out = model.forward(x.clone());

@@ -60,10 +60,23 @@ pub struct RunConfig {
     pub seed: u64,
     pub train_meshes: Vec<String>,
     pub validation_meshes: Vec<String>,
+    /// A distillation's teacher (`--teacher`): E_L's first two layers and
+    /// D_L are frozen, its cheaper third layer learns the teacher's features.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub distill: Option<Distill>,
     /// Learning-rate changes made on resume (`--lr`), in step order; `lr`
     /// holds until the first.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub lr_changes: Vec<LrChange>,
+}
+
+/// Where a distilled run's teacher comes from and how much its loss weighs.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Distill {
+    /// The teacher's model record (`.bpk` with its `.json`).
+    pub teacher: String,
+    /// μ in L_H = λ·L_S + μ·L_distill.
+    pub weight: f32,
 }
 
 /// From `from_step` on, Adam runs at `lr`.
@@ -270,6 +283,7 @@ mod tests {
             lambda: 10.0,
             train_long: false,
             init_long: None,
+            distill: None,
             seed: 1,
             train_meshes: vec![],
             validation_meshes: vec![],

@@ -45,6 +45,15 @@ pub struct LossOptions {
     pub train_long: bool,
 }
 
+/// A distillation's teacher: a full model whose E_L features the student's
+/// cheaper E_L learns to reproduce (runs without autodiff).
+pub struct Teacher {
+    pub model: HybridPf,
+    /// μ: the feature loss (mean squared error relative to the features'
+    /// mean square) enters L_H as μ times itself.
+    pub weight: f32,
+}
+
 /// What one step measured.
 #[derive(Clone, Copy, Debug, Default, serde::Serialize)]
 pub struct StepStats {
@@ -53,6 +62,8 @@ pub struct StepStats {
     /// EMD of the step's input x_t to x1 (what L_S^EMD would be with s = 0); EMD loss only.
     pub input_emd: f64,
     pub long_loss: f64,
+    /// Distillation only: the student's E_L feature error relative to the teacher's.
+    pub distill_loss: f64,
     #[serde(serialize_with = "ms")]
     pub forward: Duration,
     #[serde(serialize_with = "ms")]
@@ -72,6 +83,7 @@ pub fn train_step(
     lr: f64,
     batch: &Batch,
     options: LossOptions,
+    teacher: Option<&Teacher>,
     step: u64,
     device: &Device,
 ) -> (HybridPf, StepStats) {
@@ -102,7 +114,7 @@ pub fn train_step(
             (d2 + 1e-12).sqrt().mean()
         }
         ShortLoss::L2 => {
-            let want = tensor(&batch.clean) - x_t;
+            let want = tensor(&batch.clean) - x_t.clone();
             (out.score - want).powf_scalar(2.0).sum_dim(2).mean()
         }
     };
@@ -118,7 +130,7 @@ pub fn train_step(
         let idx = Tensor::<1, Int>::from_data(TensorData::new(picked, [count]), device);
         let velocity = model
             .long_decoder
-            .forward(out.long.features.select(1, idx.clone()));
+            .forward(out.long.features.clone().select(1, idx.clone()));
         let want = (tensor(&batch.clean) - tensor(&batch.noisy)).select(1, idx);
         let l = (velocity - want)
             .powf_scalar(2.0)
@@ -129,11 +141,25 @@ pub fn train_step(
         long_loss = Some(l);
     }
 
-    let started = Instant::now();
     let scalar = |t: Tensor<1>| t.into_scalar::<f32>() as f64;
+    let mut distill_loss = None;
+    if let Some(teacher) = teacher {
+        let want = teacher.model.long_features(x_t.clone().inner()).0.features;
+        let scale = scalar(want.clone().powf_scalar(2.0).mean()).max(1e-12);
+        let want = Tensor::from_inner(want);
+        let l = (out.long.features - want)
+            .powf_scalar(2.0)
+            .mean()
+            .div_scalar(scale as f32);
+        loss = loss + l.clone().mul_scalar(teacher.weight);
+        distill_loss = Some(l);
+    }
+
+    let started = Instant::now();
     stats.loss = scalar(loss.clone().detach());
     stats.short_loss = scalar(short.detach());
     stats.long_loss = long_loss.map(|l| scalar(l.detach())).unwrap_or(0.0);
+    stats.distill_loss = distill_loss.map(|l| scalar(l.detach())).unwrap_or(0.0);
     let grads = GradientsParams::from_grads(loss.backward(), &model);
     let model = optimizer.step(lr, model, grads);
     stats.backward = started.elapsed();

@@ -2,7 +2,7 @@
 //! checkpoints and validation, and a clean stop on SIGINT/SIGTERM or when
 //! the time budget is spent.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::mpsc::sync_channel;
@@ -12,13 +12,13 @@ use burn::module::Module;
 use burn::optim::AdamConfig;
 use burn::prelude::*;
 use clap::Args;
-use hybridpf_model::weights::ModelMeta;
-use hybridpf_model::{HybridPf, HybridPfConfig};
+use hybridpf_model::weights::{self, ModelMeta};
+use hybridpf_model::{CheapConv, HybridPf, HybridPfConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::checkpoint::{Run, RunConfig, RunState};
+use crate::checkpoint::{Distill, Run, RunConfig, RunState};
 use crate::data::{self, Batch, TrainingShape};
-use crate::step::{LossOptions, ShortLoss, StepStats, train_step};
+use crate::step::{LossOptions, ShortLoss, StepStats, Teacher, train_step};
 use crate::validate::{self, ValidationResult};
 use crate::{Backend, DataArgs, ValidationArgs};
 
@@ -66,6 +66,21 @@ pub struct TrainArgs {
     /// Train or freeze the LongModule.
     #[arg(long, value_enum, default_value_t = LongMode::Train)]
     pub long: LongMode,
+    /// Distil: start from this model record and train a cheaper E_L third
+    /// layer (`--long-rank`, `--long-k3`) to reproduce its E_L features,
+    /// together with the ShortModule (E_L's first two layers and D_L stay
+    /// frozen; `--preset`, `--init-long` and `--long` do not apply).
+    #[arg(long)]
+    pub teacher: Option<PathBuf>,
+    /// Rank of the distilled E_L third layer's per-edge Linear.
+    #[arg(long, default_value_t = 64)]
+    pub long_rank: usize,
+    /// Neighbours of the distilled E_L third layer's graph.
+    #[arg(long, default_value_t = 16)]
+    pub long_k3: usize,
+    /// μ: weight of the distillation loss (feature error relative to the teacher's feature power).
+    #[arg(long, default_value_t = 1.0)]
+    pub distill_weight: f32,
     /// Seed of initialisation and the data stream.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -128,6 +143,51 @@ fn apply_long_mode(mut model: HybridPf, long: LongMode) -> HybridPf {
     model
 }
 
+/// A distillation trains E_L's third layer and the ShortModule only.
+fn freeze_for_distillation(mut model: HybridPf) -> HybridPf {
+    model.long_encoder.conv1 = model.long_encoder.conv1.freeze();
+    model.long_encoder.conv2 = model.long_encoder.conv2.freeze();
+    model.long_decoder = model.long_decoder.freeze();
+    model
+}
+
+/// The teacher of a distilled run, on the plain (no autodiff) device.
+fn load_teacher(distill: &Distill, device: &Device) -> Result<Teacher, String> {
+    let (model, _) = weights::load(Path::new(&distill.teacher), &device.clone().inner())
+        .map_err(|e| format!("teacher {}: {e}", distill.teacher))?;
+    Ok(Teacher {
+        model: model.valid(),
+        weight: distill.weight,
+    })
+}
+
+/// A distilled run's first model: the teacher with E_L's third layer
+/// factored ([`HybridPf::with_cheap_long_conv3`]), and its config.
+fn distilled_student(
+    teacher: &Path,
+    cheap: CheapConv,
+    device: &Device,
+) -> Result<(HybridPfConfig, HybridPf), String> {
+    let (model, meta) = weights::load(teacher, device)
+        .map_err(|e| format!("teacher {}: {e}", teacher.display()))?;
+    if meta.config.long_conv3.is_some() {
+        return Err(format!(
+            "teacher {} already has a cheaper E_L third layer",
+            teacher.display()
+        ));
+    }
+    let width = meta.config.long_widths[2];
+    if cheap.rank == 0 || cheap.rank > width || cheap.k == 0 || cheap.k > meta.config.k {
+        return Err(format!(
+            "--long-rank must be 1 to {width} and --long-k3 1 to {}",
+            meta.config.k
+        ));
+    }
+    let config = meta.config.clone().with_long_conv3(Some(cheap));
+    let model = freeze_for_distillation(model.with_cheap_long_conv3(cheap).train());
+    Ok((config, model))
+}
+
 /// Batches `first..` on a thread of their own, two ahead of the trainer.
 fn spawn_producer(
     shapes: Arc<Vec<TrainingShape>>,
@@ -180,12 +240,12 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             LongMode::Freeze
         };
         eprintln!("resuming {} at step {}", args.run.display(), state.step);
-        (
-            config.clone(),
-            apply_long_mode(model.train(), long),
-            optimizer,
-            state,
-        )
+        let model = if config.distill.is_some() {
+            freeze_for_distillation(model.train())
+        } else {
+            apply_long_mode(model.train(), long)
+        };
+        (config.clone(), model, optimizer, state)
     } else {
         if run.exists() {
             return Err(format!(
@@ -193,7 +253,25 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 args.run.display()
             ));
         }
-        let model_config = preset(&args.preset)?;
+        let (model_config, model) = match &args.teacher {
+            Some(teacher) => {
+                if args.init_long.is_some() {
+                    return Err(
+                        "--teacher starts from the teacher's weights; drop --init-long".into(),
+                    );
+                }
+                let cheap = CheapConv {
+                    rank: args.long_rank,
+                    k: args.long_k3,
+                };
+                distilled_student(teacher, cheap, &device)?
+            }
+            None => {
+                let config = preset(&args.preset)?;
+                let model = initial_model(&config, args.init_long.as_ref(), args.long, &device)?;
+                (config, model)
+            }
+        };
         let config = RunConfig {
             model: model_config.clone(),
             batch: args.batch,
@@ -201,14 +279,17 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             lr: args.lr.unwrap_or(DEFAULT_LR),
             loss: args.loss,
             lambda: args.lambda,
-            train_long: args.long == LongMode::Train,
+            train_long: args.teacher.is_none() && args.long == LongMode::Train,
             init_long: args.init_long.as_ref().map(|p| p.display().to_string()),
+            distill: args.teacher.as_ref().map(|t| Distill {
+                teacher: t.display().to_string(),
+                weight: args.distill_weight,
+            }),
             seed: args.seed,
             train_meshes: train_meshes.iter().map(|m| m.name.clone()).collect(),
             validation_meshes: held_out.iter().map(|m| m.name.clone()).collect(),
             lr_changes: Vec::new(),
         };
-        let model = initial_model(&model_config, args.init_long.as_ref(), args.long, &device)?;
         run.start(&config).map_err(|e| e.to_string())?;
         (config, model, optimizer, RunState::default())
     };
@@ -223,10 +304,13 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 config.loss,
                 config.lambda,
                 config.lr_description(),
-                if config.train_long {
-                    "trained"
-                } else {
-                    "frozen"
+                match &config.distill {
+                    Some(d) => format!(
+                        "distilled from {} (first two E_L layers and D_L frozen; third layer rank {:?}, μ = {})",
+                        d.teacher, config.model.long_conv3, d.weight
+                    ),
+                    None if config.train_long => "trained".into(),
+                    None => "frozen".into(),
                 },
                 match &config.init_long {
                     Some(p) => format!(
@@ -270,6 +354,10 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         short: config.loss,
         lambda: config.lambda,
         train_long: config.train_long,
+    };
+    let teacher = match &config.distill {
+        Some(d) => Some(load_teacher(d, &device)?),
+        None => None,
     };
 
     let budget = args.max_minutes.map(|m| Duration::from_secs_f64(m * 60.0));
@@ -342,6 +430,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             config.lr_at(state.step),
             &batch,
             options,
+            teacher.as_ref(),
             state.step,
             &device,
         );
@@ -362,11 +451,12 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             .unwrap_or(f64::INFINITY)
             .min((args.steps - state.step) as f64 * seconds_per_step);
         bar.set_message(format!(
-            "loss {:.4} (short {:.4} of {:.4}, long {:.4}) {:.2} steps/s, stops in {}",
+            "loss {:.4} (short {:.4} of {:.4}, long {:.4}, distil {:.4}) {:.2} steps/s, stops in {}",
             stats.loss,
             stats.short_loss,
             stats.input_emd,
             stats.long_loss,
+            stats.distill_loss,
             1.0 / step_started.elapsed().as_secs_f64(),
             human(left)
         ));
@@ -380,6 +470,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 "short_loss": mean(&|s| s.short_loss),
                 "input_emd": mean(&|s| s.input_emd),
                 "long_loss": mean(&|s| s.long_loss),
+                "distill_loss": mean(&|s| s.distill_loss),
                 "forward_ms": mean(&|s| s.forward.as_secs_f64() * 1e3),
                 "emd_ms": mean(&|s| s.emd.as_secs_f64() * 1e3),
                 "backward_ms": mean(&|s| s.backward.as_secs_f64() * 1e3),
@@ -473,8 +564,16 @@ pub fn measure(args: MeasureArgs) -> Result<(), String> {
             let batch = data::draw_batch(&shapes, args.batch, 1000, 1, step);
             let data_ms = started.elapsed().as_secs_f64() * 1e3;
             let started = Instant::now();
-            let (next, stats) =
-                train_step(model, &mut optimizer, 1e-4, &batch, options, step, &device);
+            let (next, stats) = train_step(
+                model,
+                &mut optimizer,
+                1e-4,
+                &batch,
+                options,
+                None,
+                step,
+                &device,
+            );
             model = next;
             if step > 0 {
                 rows.push((data_ms, stats, started.elapsed().as_secs_f64()));

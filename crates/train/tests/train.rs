@@ -169,3 +169,103 @@ fn measure_prints_a_row_per_preset() {
         "{stdout}"
     );
 }
+
+#[test]
+fn a_distillation_trains_a_cheaper_long_encoder_from_a_teacher_and_resumes() {
+    let dir = tempfile::tempdir().unwrap();
+    // The teacher: one step of a tiny fast-preset run.
+    let teacher_dir = dir.path().join("teacher");
+    let out = train(&teacher_dir, &["--steps", "1", "--no-final-validation"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let teacher = teacher_dir.join("run/step-0000001/model.bpk");
+
+    let student_dir = dir.path().join("student");
+    let distil = |extra: &[&str]| {
+        let mut args = vec![
+            "--teacher",
+            teacher.to_str().unwrap(),
+            "--long-rank",
+            "8",
+            "--long-k3",
+            "8",
+            "--no-final-validation",
+        ];
+        args.extend_from_slice(extra);
+        train(&student_dir, &args)
+    };
+    let out = distil(&["--steps", "2"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let out = distil(&["--resume", "--steps", "3"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let losses: Vec<f64> = log_lines(&student_dir)
+        .iter()
+        .filter_map(|l| l["distill_loss"].as_f64())
+        .collect();
+    assert_eq!(losses.len(), 3);
+    assert!(
+        losses.iter().all(|l| l.is_finite() && *l > 0.0),
+        "{losses:?}"
+    );
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(student_dir.join("run/run.json")).unwrap())
+            .unwrap();
+    assert_eq!(config["distill"]["teacher"], teacher.to_str().unwrap());
+    assert_eq!(config["train_long"], false);
+
+    // The student is a servable record of the cheaper architecture; the
+    // frozen layers are still the teacher's, the trained ones moved.
+    let device = burn::prelude::Device::flex();
+    let load = |path: &Path| hybridpf_model::weights::load(path, &device).unwrap();
+    let (teacher_model, _) = load(&teacher);
+    let (student, meta) = load(&student_dir.join("run/step-0000003/model.bpk"));
+    assert_eq!(
+        meta.config.long_conv3,
+        Some(hybridpf_model::CheapConv { rank: 8, k: 8 })
+    );
+    assert!(meta.provenance.contains("distilled"), "{}", meta.provenance);
+    let values = |t: burn::prelude::Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
+    let conv1 = |m: &hybridpf_model::HybridPf| values(m.long_encoder.conv1.edge_out.weight.val());
+    assert_eq!(conv1(&student), conv1(&teacher_model));
+    assert_eq!(student.long_encoder.k3, 8);
+    assert_eq!(
+        student
+            .long_encoder
+            .conv3
+            .edge_down
+            .as_ref()
+            .unwrap()
+            .weight
+            .dims(),
+        [128, 8]
+    );
+    let short = |m: &hybridpf_model::HybridPf| values(m.short_encoder.conv1.edge_out.weight.val());
+    assert_ne!(short(&student), short(&teacher_model));
+
+    // A student cannot teach: its third layer is already the cheap one.
+    let again = train(
+        &dir.path().join("grandchild"),
+        &[
+            "--teacher",
+            student_dir
+                .join("run/step-0000003/model.bpk")
+                .to_str()
+                .unwrap(),
+            "--steps",
+            "1",
+        ],
+    );
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("already"));
+}
