@@ -253,7 +253,9 @@ async fn full_queue_is_429_and_deadline_is_504() {
         let (url, cloud) = (url.clone(), cloud.clone());
         tokio::spawn(async move {
             post(
-                &format!("{url}?iterations=8&alpha=0.5"),
+                // 32 steps: well over a second of work, so it is still
+                // queued when the second request arrives 300 ms later.
+                &format!("{url}?iterations=32&alpha=0.5"),
                 cloud,
                 "application/octet-stream",
             )
@@ -700,11 +702,13 @@ fn a_client_that_disconnects_frees_its_queued_patches() {
     let mut socket = std::net::TcpStream::connect(&addr).unwrap();
     write!(
         socket,
-        "POST /filter?alpha=0.5&iterations=8 HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/octet-stream\r\nContent-Length: {}\r\n\r\n",
+        "POST /filter?alpha=0.5&iterations=32 HTTP/1.1\r\nHost: {addr}\r\nContent-Type: application/octet-stream\r\nContent-Length: {}\r\n\r\n",
         cloud.len()
     )
     .unwrap();
     socket.write_all(&cloud).unwrap();
+    // 32 steps per patch: the request needs over a second, so most of its
+    // patches are still queued when the client leaves.
     std::thread::sleep(Duration::from_millis(300));
     drop(socket); // the client goes away with its patches still queued
     let rt = reqwest::rt();

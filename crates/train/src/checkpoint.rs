@@ -73,7 +73,8 @@ pub struct RunConfig {
 /// Where a distilled run's teacher comes from and how much its loss weighs.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Distill {
-    /// The teacher's model record (`.bpk` with its `.json`).
+    /// Where the teacher's model record came from (`.bpk` with its `.json`;
+    /// the run trains from its own copy, [`Run::teacher_path`]).
     pub teacher: String,
     /// μ in L_H = λ·L_S + μ·L_distill.
     pub weight: f32,
@@ -153,6 +154,23 @@ impl Run {
 
     pub fn config_path(&self) -> PathBuf {
         self.dir.join("run.json")
+    }
+
+    /// A distilled run's own copy of its teacher (`RUN/teacher.bpk` and
+    /// `.json`), taken when the run starts, so a resume learns from the same
+    /// model even if the original file has been replaced since (as the
+    /// shipped default is, by its own student).
+    pub fn teacher_path(&self) -> PathBuf {
+        self.dir.join("teacher.bpk")
+    }
+
+    pub fn keep_teacher(&self, teacher: &Path) -> Result<(), CheckpointError> {
+        let record = self.teacher_path();
+        std::fs::create_dir_all(&self.dir).map_err(io(&self.dir))?;
+        std::fs::copy(teacher, &record).map_err(io(teacher))?;
+        let meta = weights::meta_path(teacher);
+        std::fs::copy(&meta, weights::meta_path(&record)).map_err(io(&meta))?;
+        Ok(())
     }
 
     pub fn exists(&self) -> bool {

@@ -152,9 +152,15 @@ fn freeze_for_distillation(mut model: HybridPf) -> HybridPf {
 }
 
 /// The teacher of a distilled run, on the plain (no autodiff) device.
-fn load_teacher(distill: &Distill, device: &Device) -> Result<Teacher, String> {
-    let (model, _) = weights::load(Path::new(&distill.teacher), &device.clone().inner())
-        .map_err(|e| format!("teacher {}: {e}", distill.teacher))?;
+fn load_teacher(run: &Run, distill: &Distill, device: &Device) -> Result<Teacher, String> {
+    let path = run.teacher_path();
+    let (model, _) = weights::load(&path, &device.clone().inner()).map_err(|e| {
+        format!(
+            "teacher {} (copy of {}): {e}",
+            path.display(),
+            distill.teacher
+        )
+    })?;
     Ok(Teacher {
         model: model.valid(),
         weight: distill.weight,
@@ -290,6 +296,9 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             validation_meshes: held_out.iter().map(|m| m.name.clone()).collect(),
             lr_changes: Vec::new(),
         };
+        if let Some(teacher) = &args.teacher {
+            run.keep_teacher(teacher).map_err(|e| e.to_string())?;
+        }
         run.start(&config).map_err(|e| e.to_string())?;
         (config, model, optimizer, RunState::default())
     };
@@ -305,10 +314,17 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 config.lambda,
                 config.lr_description(),
                 match &config.distill {
-                    Some(d) => format!(
-                        "distilled from {} (first two E_L layers and D_L frozen; third layer rank {:?}, μ = {})",
-                        d.teacher, config.model.long_conv3, d.weight
-                    ),
+                    Some(d) => {
+                        let cheap = config
+                            .model
+                            .long_conv3
+                            .expect("a distilled run has a cheap layer");
+                        format!(
+                            "distilled from {} (first two E_L layers and D_L frozen; third layer \
+                             factored to rank {} on {} neighbours; μ = {})",
+                            d.teacher, cheap.rank, cheap.k, d.weight
+                        )
+                    }
                     None if config.train_long => "trained".into(),
                     None => "frozen".into(),
                 },
@@ -356,7 +372,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         train_long: config.train_long,
     };
     let teacher = match &config.distill {
-        Some(d) => Some(load_teacher(d, &device)?),
+        Some(d) => Some(load_teacher(&run, d, &device)?),
         None => None,
     };
 

@@ -203,12 +203,22 @@ fn a_distillation_trains_a_cheaper_long_encoder_from_a_teacher_and_resumes() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // The run keeps its own copy of the teacher: replacing the original
+    // (as a shipped default is replaced by its student) does not change what
+    // a resume learns from.
+    let original = std::fs::read(&teacher).unwrap();
+    assert_eq!(
+        std::fs::read(student_dir.join("run/teacher.bpk")).unwrap(),
+        original
+    );
+    std::fs::write(&teacher, b"replaced").unwrap();
     let out = distil(&["--resume", "--steps", "3"]);
     assert!(
         out.status.success(),
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    std::fs::write(&teacher, original).unwrap();
     let losses: Vec<f64> = log_lines(&student_dir)
         .iter()
         .filter_map(|l| l["distill_loss"].as_f64())
