@@ -6,6 +6,9 @@
 //! * L_S (L2, the HybridPFv2 ablation): mean ‖s − (x1 − x_t)‖².
 //! * L_L as StraightPCF's VelocityModule: D_L on 128 random points (shared by
 //!   the batch), mean ‖v − (x1 − x0)‖² / 0.01.
+//! * Distillation (`--teacher`, not in the paper): + μ · mean ‖F_L − F_L^teacher‖²
+//!   / mean ‖F_L^teacher‖² over every point's E_L features, the teacher run
+//!   without autodiff on the same x_t.
 
 use std::time::{Duration, Instant};
 
