@@ -1,8 +1,10 @@
 //! CPU (flex) throughput and peak heap of one score evaluation s(x) for
 //! batches of 1, 8 and 32 patches of 1000 points, per preset.
 //! `cargo bench --workspace --features wgpu --bench forward [-- PRESET ...]`;
-//! `PRESET:rRkK` (e.g. `lite:r64k16`) factors E_L's third layer to rank R on
-//! K neighbours (the shipped model's [`hybridpf_model::CheapConv`]).
+//! `PRESET:LONG[/SHORT[/dK]]` makes layers cheaper ([`hybridpf_model::CheapConv`]):
+//! LONG and SHORT are E_L's and E_S's third layers as `rRkK` (factored to rank
+//! R on K neighbours) or `kK` (K neighbours only), `dK` D_S's graphs; e.g.
+//! `lite:r64k16` (the previous default), `lite:r64k16/k16/d16`.
 //! (HYBRIDPF_BENCH_BATCHES=1,8,32 by default). A default filter run takes 4
 //! such steps per patch. Each row is timed with the fused CPU EdgeConv kernel
 //! (the serving path) and with plain tensor ops.
@@ -83,12 +85,20 @@ fn config_named(name: &str) -> HybridPfConfig {
     if cheap.is_empty() {
         return config;
     }
-    let (rank, k) = cheap
-        .strip_prefix('r')
-        .and_then(|c| c.split_once('k'))
-        .expect("PRESET:rRANKkK");
-    config.with_long_conv3(Some(hybridpf_model::CheapConv {
-        rank: rank.parse().expect("rank"),
-        k: k.parse().expect("k"),
-    }))
+    // LONG[/SHORT[/dK]], each layer `rRANKkK` (factored) or `kK` (neighbours only).
+    let layer = |spec: &str| {
+        let (rank, k) = spec.split_once('k').expect("rRANKkK or kK");
+        let rank = rank.strip_prefix('r').map(|r| r.parse().expect("rank"));
+        hybridpf_model::CheapConv::new(rank, k.parse().expect("k"))
+    };
+    let mut parts = cheap.split('/');
+    let mut config = config.with_long_conv3(parts.next().map(layer));
+    if let Some(short) = parts.next() {
+        config = config.with_short_conv3(Some(layer(short)));
+    }
+    if let Some(decoder) = parts.next() {
+        let k = decoder.strip_prefix('d').expect("dK").parse().expect("k");
+        config = config.with_short_decoder_k(Some(k));
+    }
+    config
 }

@@ -42,14 +42,28 @@ pub struct HybridPfConfig {
     /// one by `hybridpf-train --teacher`); `None`: the published layer.
     #[config(default = "None")]
     pub long_conv3: Option<CheapConv>,
+    /// E_S's third EdgeConv made cheaper the same way; `None`: the full layer on `k`.
+    #[config(default = "None")]
+    pub short_conv3: Option<CheapConv>,
+    /// Neighbours in D_S's two feature-space graphs; `None`: `k`.
+    #[config(default = "None")]
+    pub short_decoder_k: Option<usize>,
 }
 
 /// A cheaper third EdgeConv: its per-edge c × c Linear factored through
-/// `rank` channels (two Linears of c × rank), on `k` neighbours.
+/// `rank` channels (two Linears of c × rank) unless `rank` is `None`, on `k`
+/// neighbours.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct CheapConv {
-    pub rank: usize,
+    #[serde(default)]
+    pub rank: Option<usize>,
     pub k: usize,
+}
+
+impl CheapConv {
+    pub fn new(rank: Option<usize>, k: usize) -> Self {
+        Self { rank, k }
+    }
 }
 
 impl HybridPfConfig {
@@ -104,9 +118,9 @@ impl HybridPfConfig {
             3 * c_in * c_out + c_out * c_out + 3 * c_out
         }
         fn encoder(c_in: usize, w: [usize; 3], cheap: Option<CheapConv>) -> usize {
-            let conv3 = match cheap {
+            let conv3 = match cheap.and_then(|c| c.rank) {
                 // The c × c Linear becomes c × rank (no bias) and rank × c (bias).
-                Some(c) => edge_conv(w[0] + w[1], w[2]) - w[2] * w[2] + 2 * w[2] * c.rank,
+                Some(rank) => edge_conv(w[0] + w[1], w[2]) - w[2] * w[2] + 2 * w[2] * rank,
                 None => edge_conv(w[0] + w[1], w[2]),
             };
             edge_conv(c_in, w[0]) + edge_conv(w[0], w[1]) + conv3
@@ -121,7 +135,7 @@ impl HybridPfConfig {
         } else {
             0
         };
-        let short_encoder = encoder(short_in, self.short_widths, None);
+        let short_encoder = encoder(short_in, self.short_widths, self.short_conv3);
         let [d1, d2] = self.short_decoder_widths;
         let short_decoder = match self.short_decoder {
             ShortDecoder::EdgeConv => {
@@ -144,19 +158,21 @@ impl HybridPfConfig {
     /// points (E_L, E_S, D_S; kNN distance matmuls included), with the first
     /// edge Linear applied per node.
     pub fn inference_macs(&self, n: usize) -> u64 {
-        let (n, k) = (n as u64, self.k as u64);
-        let edge_conv = |c_in: usize, c_out: usize| {
-            let (c_in, c_out) = (c_in as u64, c_out as u64);
+        let n = n as u64;
+        let edge_conv_on = |k: usize, c_in: usize, c_out: usize| {
+            let (k, c_in, c_out) = (k as u64, c_in as u64, c_out as u64);
             // Two per-node projections and the self branch, then the per-edge Linear.
             3 * n * c_in * c_out + n * k * c_out * c_out
         };
+        let edge_conv = |c_in: usize, c_out: usize| edge_conv_on(self.k, c_in, c_out);
         let knn = |c: usize| n * n * c as u64;
         let encoder = |c_in: usize, w: [usize; 3], first_graph: bool, cheap: Option<CheapConv>| {
             let conv3 = match cheap {
-                Some(c) => {
-                    let (c_in, c_out, r) = ((w[0] + w[1]) as u64, w[2] as u64, c.rank as u64);
-                    3 * n * c_in * c_out + n * c.k as u64 * 2 * c_out * r
+                Some(CheapConv { rank: Some(r), k }) => {
+                    let (c_in, c_out, r) = ((w[0] + w[1]) as u64, w[2] as u64, r as u64);
+                    3 * n * c_in * c_out + n * k as u64 * 2 * c_out * r
                 }
+                Some(CheapConv { rank: None, k }) => edge_conv_on(k, w[0] + w[1], w[2]),
                 None => edge_conv(w[0] + w[1], w[2]),
             };
             edge_conv(c_in, w[0])
@@ -174,8 +190,9 @@ impl HybridPfConfig {
         let [d1, d2] = self.short_decoder_widths;
         let short_decoder = match self.short_decoder {
             ShortDecoder::EdgeConv => {
-                edge_conv(self.short_widths[2], d1)
-                    + edge_conv(d1, d2)
+                let k = self.short_decoder_k.unwrap_or(self.k);
+                edge_conv_on(k, self.short_widths[2], d1)
+                    + edge_conv_on(k, d1, d2)
                     + knn(self.short_widths[2])
                     + knn(d1)
                     + n * d2 as u64 * 3
@@ -185,7 +202,7 @@ impl HybridPfConfig {
             }
         };
         encoder(3, self.long_widths, true, self.long_conv3)
-            + encoder(short_in, self.short_widths, false, None)
+            + encoder(short_in, self.short_widths, false, self.short_conv3)
             + short_decoder
     }
 }
@@ -224,7 +241,9 @@ mod tests {
             let plain = HybridPfConfig::preset(name).unwrap();
             let cheap = plain
                 .clone()
-                .with_long_conv3(Some(CheapConv { rank: 64, k: 16 }));
+                .with_long_conv3(Some(CheapConv::new(Some(64), 16)))
+                .with_short_conv3(Some(CheapConv::new(None, 16)))
+                .with_short_decoder_k(Some(16));
             for c in [plain.v1().baseline_score(), cheap] {
                 let json = serde_json::to_string(&c).unwrap();
                 let back: HybridPfConfig = serde_json::from_str(&json).unwrap();
@@ -233,9 +252,14 @@ mod tests {
         }
         // Configs written before the cheaper third layer existed still load.
         let mut json = serde_json::to_value(HybridPfConfig::lite()).unwrap();
-        json.as_object_mut().unwrap().remove("long_conv3");
+        for field in ["long_conv3", "short_conv3", "short_decoder_k"] {
+            json.as_object_mut().unwrap().remove(field);
+        }
         let old: HybridPfConfig = serde_json::from_value(json).unwrap();
         assert_eq!(old, HybridPfConfig::lite());
+        // A cheap layer without a rank keeps the full Linear.
+        let conv: CheapConv = serde_json::from_str(r#"{"k": 16}"#).unwrap();
+        assert_eq!(conv, CheapConv::new(None, 16));
     }
 
     #[test]
@@ -243,7 +267,7 @@ mod tests {
         let lite = HybridPfConfig::lite();
         let cheap = lite
             .clone()
-            .with_long_conv3(Some(CheapConv { rank: 64, k: 16 }));
+            .with_long_conv3(Some(CheapConv::new(Some(64), 16)));
         // E_L conv3's per-edge Linear: 32 · 256 · 256 per point, now 16 · 2 · 256 · 64.
         let saved = 1000 * (32 * 256 * 256 - 16 * 2 * 256 * 64);
         assert_eq!(
@@ -253,6 +277,26 @@ mod tests {
         assert_eq!(
             lite.parameter_counts().inference - cheap.parameter_counts().inference,
             256 * 256 - 2 * 256 * 64
+        );
+        // E_S's third layer on 16 neighbours and factored to rank 32; D_S's
+        // two graphs on 16 (kNN distances cost the same on any k).
+        let short = cheap
+            .clone()
+            .with_short_conv3(Some(CheapConv::new(Some(32), 16)))
+            .with_short_decoder_k(Some(16));
+        let saved = 1000 * (32 * 128 * 128 - 16 * 2 * 128 * 32) + 1000 * 16 * (32 * 32 + 32 * 32);
+        assert_eq!(
+            cheap.inference_macs(1000) - short.inference_macs(1000),
+            saved
+        );
+        assert_eq!(
+            cheap.parameter_counts().inference - short.parameter_counts().inference,
+            128 * 128 - 2 * 128 * 32
+        );
+        let neighbours_only = cheap.with_short_conv3(Some(CheapConv::new(None, 16)));
+        assert_eq!(
+            short.parameter_counts().inference + 128 * 128 - 2 * 128 * 32,
+            neighbours_only.parameter_counts().inference
         );
     }
 }

@@ -182,8 +182,10 @@ mod tests {
     #[test]
     fn the_fused_kernel_matches_the_tensor_ops() {
         let device = Device::flex();
-        let cheap =
-            HybridPfConfig::lite().with_long_conv3(Some(crate::CheapConv { rank: 24, k: 12 }));
+        let cheap = HybridPfConfig::lite()
+            .with_long_conv3(Some(crate::CheapConv::new(Some(24), 12)))
+            .with_short_conv3(Some(crate::CheapConv::new(Some(16), 10)))
+            .with_short_decoder_k(Some(12));
         for config in [HybridPfConfig::fast(), HybridPfConfig::lite(), cheap] {
             let model = config.init(&device);
             let x = Tensor::<3>::random([3, 200, 3], Distribution::Normal(0.0, 0.1), &device);

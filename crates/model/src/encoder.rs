@@ -26,7 +26,7 @@ impl FeatureEncoderConfig {
             conv2: EdgeConvConfig::new(w1, w2).init(device),
             conv3: EdgeConvConfig::new(w1 + w2, w3)
                 .with_activation(false)
-                .with_rank(self.conv3.map(|c| c.rank))
+                .with_rank(self.conv3.and_then(|c| c.rank))
                 .init(device),
             k: self.k,
             k3: self.conv3.map_or(self.k, |c| c.k),

@@ -7,6 +7,7 @@ use burn::prelude::*;
 
 use crate::config::CheapConv;
 use crate::cpu::floats;
+use crate::encoder::FeatureEncoder;
 use crate::network::HybridPf;
 
 /// The best rank-`rank` approximation W ≈ A·B of a row-major `rows × cols`
@@ -88,25 +89,78 @@ fn linear(weight: Vec<f32>, shape: [usize; 2], bias: Option<Tensor<1>>, device: 
     }
 }
 
-impl HybridPf {
-    /// This model with E_L's third EdgeConv made cheap: its per-edge Linear
-    /// replaced by the best rank-`cheap.rank` factoring of it, its graph on
-    /// `cheap.k` neighbours. Everything else is kept; the result is where a
-    /// distillation starts (`hybridpf-train --teacher`).
-    pub fn with_cheap_long_conv3(mut self, cheap: CheapConv) -> Self {
-        let conv3 = &mut self.long_encoder.conv3;
-        assert!(
-            conv3.edge_down.is_none(),
-            "E_L's third layer is already factored"
-        );
-        let weight = conv3.edge_out.weight.val();
-        let device = weight.device();
-        let [c_in, c_out] = weight.dims();
-        let (a, b) = low_rank(&floats(weight), c_in, c_out, cheap.rank);
+/// `a · b` for row-major `rows × inner` and `inner × cols` matrices.
+fn matmul(a: &[f32], b: &[f32], rows: usize, inner: usize, cols: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; rows * cols];
+    for i in 0..rows {
+        for r in 0..inner {
+            let x = a[i * inner + r] as f64;
+            for c in 0..cols {
+                out[i * cols + c] += (x * b[r * cols + c] as f64) as f32;
+            }
+        }
+    }
+    out
+}
+
+impl FeatureEncoder {
+    /// This encoder with its third EdgeConv made cheap: the per-edge Linear
+    /// (already factored or not) replaced by its best rank-`cheap.rank`
+    /// factoring, or by the full product when `cheap.rank` is `None`, and its
+    /// graph on `cheap.k` neighbours.
+    pub fn with_cheap_conv3(mut self, cheap: CheapConv) -> Self {
+        let conv3 = &mut self.conv3;
+        let out = floats(conv3.edge_out.weight.val());
+        let device = conv3.edge_out.weight.val().device();
+        let [inner, c_out] = conv3.edge_out.weight.dims();
+        // The layer's per-edge Linear as one c_out × c_out matrix.
+        let (w, c_in) = match &conv3.edge_down {
+            Some(down) => {
+                let [c_in, _] = down.weight.dims();
+                (
+                    matmul(&floats(down.weight.val()), &out, c_in, inner, c_out),
+                    c_in,
+                )
+            }
+            None => (out, inner),
+        };
         let bias = conv3.edge_out.bias.as_ref().map(|b| b.val());
-        conv3.edge_down = Some(linear(a, [c_in, cheap.rank], None, &device));
-        conv3.edge_out = linear(b, [cheap.rank, c_out], bias, &device);
-        self.long_encoder.k3 = cheap.k;
+        match cheap.rank {
+            Some(rank) => {
+                let (a, b) = low_rank(&w, c_in, c_out, rank);
+                conv3.edge_down = Some(linear(a, [c_in, rank], None, &device));
+                conv3.edge_out = linear(b, [rank, c_out], bias, &device);
+            }
+            None => {
+                conv3.edge_down = None;
+                conv3.edge_out = linear(w, [c_in, c_out], bias, &device);
+            }
+        }
+        self.k3 = cheap.k;
+        self
+    }
+}
+
+impl HybridPf {
+    /// This model with cheaper layers where asked: E_L's and E_S's third
+    /// EdgeConvs ([`FeatureEncoder::with_cheap_conv3`]) and D_S's graphs.
+    /// Everything else is kept; the result is where a distillation starts
+    /// (`hybridpf-train --teacher`).
+    pub fn with_cheap_layers(
+        mut self,
+        long: Option<CheapConv>,
+        short: Option<CheapConv>,
+        short_decoder_k: Option<usize>,
+    ) -> Self {
+        if let Some(cheap) = long {
+            self.long_encoder = self.long_encoder.with_cheap_conv3(cheap);
+        }
+        if let Some(cheap) = short {
+            self.short_encoder = self.short_encoder.with_cheap_conv3(cheap);
+        }
+        if let (Some(k), Some(decoder)) = (short_decoder_k, self.short_edge_decoder.as_mut()) {
+            decoder.k = k;
+        }
         self
     }
 }
@@ -175,13 +229,23 @@ mod tests {
             &device,
         );
         let before = floats(model.score(x.clone()));
-        let cheap = model.with_cheap_long_conv3(CheapConv { rank: 128, k: 16 });
-        let after = floats(cheap.score(x));
-        let worst = before
-            .iter()
-            .zip(&after)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0f32, f32::max);
-        assert!(worst < 1e-4, "{worst}");
+        let close = |m: &HybridPf| {
+            let after = floats(m.score(x.clone()));
+            before
+                .iter()
+                .zip(&after)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max)
+        };
+        // Factored at full rank (the fast preset is 128 wide on k = 16)...
+        let full_rank = Some(CheapConv::new(Some(128), 16));
+        let cheap = model.with_cheap_layers(full_rank, full_rank, Some(16));
+        assert!(cheap.short_encoder.conv3.edge_down.is_some());
+        assert!(close(&cheap) < 1e-4, "{}", close(&cheap));
+        // ... and multiplied back out into one Linear.
+        let unfactored = Some(CheapConv::new(None, 16));
+        let full = cheap.with_cheap_layers(unfactored, unfactored, None);
+        assert!(full.long_encoder.conv3.edge_down.is_none());
+        assert!(close(&full) < 1e-4, "{}", close(&full));
     }
 }

@@ -39,7 +39,7 @@ impl HybridPfConfig {
                     EdgeConvDecoderConfig::new(
                         self.short_widths[2],
                         self.short_decoder_widths,
-                        self.k,
+                        self.short_decoder_k.unwrap_or(self.k),
                     )
                     .init(device),
                 ),
@@ -62,6 +62,7 @@ impl HybridPfConfig {
                 .with_dropout(self.dropout)
                 .init(device),
             short_encoder: FeatureEncoderConfig::new(short_in, self.short_widths, self.k)
+                .with_conv3(self.short_conv3)
                 .init(device),
             short_edge_decoder: edge,
             short_fc_decoder: fc,
@@ -92,18 +93,28 @@ impl HybridPf {
     /// The score s(x, E_L(x)) and E_L's intermediates.
     pub fn forward(&self, x: Tensor<3>) -> HybridPfOutput {
         let (long, graph1) = self.long_features(x.clone());
+        let score = self.short_score(x, &graph1, long.features.clone());
+        HybridPfOutput { long, score }
+    }
+
+    /// D_S(E_S([x ‖ h_L])) on xyz graph `graph1`.
+    fn short_score(
+        &self,
+        x: Tensor<3>,
+        graph1: &Tensor<3, Int>,
+        long_features: Tensor<3>,
+    ) -> Tensor<3> {
         let input = if self.long_conditioning {
-            Tensor::cat(vec![x, long.features.clone()], 2)
+            Tensor::cat(vec![x, long_features], 2)
         } else {
             x
         };
-        let short = self.short_encoder.forward(input, &graph1);
-        let score = match (&self.short_edge_decoder, &self.short_fc_decoder) {
+        let short = self.short_encoder.forward(input, graph1);
+        match (&self.short_edge_decoder, &self.short_fc_decoder) {
             (Some(d), _) => d.forward(short.features),
             (None, Some(d)) => d.forward(short.features),
             (None, None) => unreachable!("a HybridPf always has a short decoder"),
-        };
-        HybridPfOutput { long, score }
+        }
     }
 
     /// The score alone.
@@ -115,19 +126,30 @@ impl HybridPf {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::CheapConv;
+
+    /// A preset, its ablations, and versions with cheaper layers.
+    fn variants(name: &str) -> [HybridPfConfig; 5] {
+        let preset = HybridPfConfig::preset(name).unwrap();
+        [
+            preset.clone(),
+            preset.clone().v1(),
+            preset.clone().baseline_score(),
+            preset
+                .clone()
+                .with_long_conv3(Some(CheapConv::new(Some(8), 8))),
+            preset
+                .with_long_conv3(Some(CheapConv::new(None, 8)))
+                .with_short_conv3(Some(CheapConv::new(Some(8), 8)))
+                .with_short_decoder_k(Some(8)),
+        ]
+    }
 
     #[test]
     fn built_networks_have_the_counted_parameters() {
         let device = Device::flex();
         for name in HybridPfConfig::PRESETS {
-            for config in [
-                HybridPfConfig::preset(name).unwrap(),
-                HybridPfConfig::preset(name).unwrap().v1(),
-                HybridPfConfig::preset(name).unwrap().baseline_score(),
-                HybridPfConfig::preset(name)
-                    .unwrap()
-                    .with_long_conv3(Some(crate::CheapConv { rank: 8, k: 8 })),
-            ] {
+            for config in variants(name) {
                 let model = config.init(&device);
                 // burn also counts BatchNorm running mean and variance: 2 per channel.
                 let bn_channels: usize = config.long_decoder_hidden.iter().sum::<usize>()
@@ -154,14 +176,7 @@ mod tests {
             &device,
         );
         for name in HybridPfConfig::PRESETS {
-            for config in [
-                HybridPfConfig::preset(name).unwrap(),
-                HybridPfConfig::preset(name).unwrap().v1(),
-                HybridPfConfig::preset(name).unwrap().baseline_score(),
-                HybridPfConfig::preset(name)
-                    .unwrap()
-                    .with_long_conv3(Some(crate::CheapConv { rank: 8, k: 8 })),
-            ] {
+            for config in variants(name) {
                 let model = config.init(&device);
                 let out = model.forward(x.clone());
                 assert_eq!(out.score.dims(), [2, 40, 3]);

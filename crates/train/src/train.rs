@@ -68,8 +68,10 @@ pub struct TrainArgs {
     pub long: LongMode,
     /// Distil: start from this model record and train a cheaper E_L third
     /// layer (`--long-rank`, `--long-k3`) to reproduce its E_L features,
-    /// together with the ShortModule (E_L's first two layers and D_L stay
-    /// frozen; `--preset`, `--init-long` and `--long` do not apply).
+    /// together with the ShortModule, optionally made cheaper too
+    /// (`--short-rank`, `--short-k3`, `--short-decoder-k`); E_L's first two
+    /// layers and D_L stay frozen; `--preset`, `--init-long` and `--long` do
+    /// not apply. The teacher may itself be a distilled model.
     #[arg(long)]
     pub teacher: Option<PathBuf>,
     /// Rank of the distilled E_L third layer's per-edge Linear.
@@ -78,6 +80,15 @@ pub struct TrainArgs {
     /// Neighbours of the distilled E_L third layer's graph.
     #[arg(long, default_value_t = 16)]
     pub long_k3: usize,
+    /// Rank of the student's E_S third layer's per-edge Linear (default: the teacher's).
+    #[arg(long)]
+    pub short_rank: Option<usize>,
+    /// Neighbours of the student's E_S third layer's graph (default: the teacher's).
+    #[arg(long)]
+    pub short_k3: Option<usize>,
+    /// Neighbours of the student's D_S graphs (default: the teacher's).
+    #[arg(long)]
+    pub short_decoder_k: Option<usize>,
     /// μ: weight of the distillation loss (feature error relative to the teacher's feature power).
     #[arg(long, default_value_t = 1.0)]
     pub distill_weight: f32,
@@ -167,31 +178,80 @@ fn load_teacher(run: &Run, distill: &Distill, device: &Device) -> Result<Teacher
     })
 }
 
-/// A distilled run's first model: the teacher with E_L's third layer
-/// factored ([`HybridPf::with_cheap_long_conv3`]), and its config.
+/// The layers a distilled student makes cheaper than its teacher's.
+#[derive(Clone, Copy, Debug)]
+struct StudentLayers {
+    long: CheapConv,
+    /// E_S's third layer: each `None` keeps the teacher's.
+    short_rank: Option<usize>,
+    short_k3: Option<usize>,
+    short_decoder_k: Option<usize>,
+}
+
+/// A distilled run's first model: the teacher with its layers made cheaper
+/// ([`HybridPf::with_cheap_layers`]), and its config.
 fn distilled_student(
     teacher: &Path,
-    cheap: CheapConv,
+    layers: StudentLayers,
     device: &Device,
 ) -> Result<(HybridPfConfig, HybridPf), String> {
     let (model, meta) = weights::load(teacher, device)
         .map_err(|e| format!("teacher {}: {e}", teacher.display()))?;
-    if meta.config.long_conv3.is_some() {
+    let c = &meta.config;
+    let short = (layers.short_rank.is_some() || layers.short_k3.is_some()).then(|| {
+        CheapConv::new(
+            layers.short_rank.or(c.short_conv3.and_then(|s| s.rank)),
+            layers
+                .short_k3
+                .or(c.short_conv3.map(|s| s.k))
+                .unwrap_or(c.k),
+        )
+    });
+    let fits = |cheap: CheapConv, width: usize| {
+        cheap.rank.is_none_or(|r| (1..=width).contains(&r)) && (1..=c.k).contains(&cheap.k)
+    };
+    if !fits(layers.long, c.long_widths[2])
+        || !short.is_none_or(|s| fits(s, c.short_widths[2]))
+        || !layers
+            .short_decoder_k
+            .is_none_or(|k| (1..=c.k).contains(&k))
+    {
         return Err(format!(
-            "teacher {} already has a cheaper E_L third layer",
-            teacher.display()
+            "--long-rank must be 1 to {}, --short-rank 1 to {}, and --long-k3, --short-k3 \
+             and --short-decoder-k 1 to {}",
+            c.long_widths[2], c.short_widths[2], c.k
         ));
     }
-    let width = meta.config.long_widths[2];
-    if cheap.rank == 0 || cheap.rank > width || cheap.k == 0 || cheap.k > meta.config.k {
-        return Err(format!(
-            "--long-rank must be 1 to {width} and --long-k3 1 to {}",
-            meta.config.k
-        ));
+    let mut config = c.clone().with_long_conv3(Some(layers.long));
+    if short.is_some() {
+        config.short_conv3 = short;
     }
-    let config = meta.config.clone().with_long_conv3(Some(cheap));
-    let model = freeze_for_distillation(model.with_cheap_long_conv3(cheap).train());
-    Ok((config, model))
+    if layers.short_decoder_k.is_some() {
+        config.short_decoder_k = layers.short_decoder_k;
+    }
+    let model = model
+        .with_cheap_layers(Some(layers.long), short, layers.short_decoder_k)
+        .train();
+    Ok((config, freeze_for_distillation(model)))
+}
+
+/// What a config makes cheaper than the published layers, for provenance lines.
+fn describe_cheap_layers(config: &HybridPfConfig) -> String {
+    let layer = |c: CheapConv| match c.rank {
+        Some(r) => format!("factored to rank {r} on {} neighbours", c.k),
+        None => format!("on {} neighbours", c.k),
+    };
+    let mut parts = Vec::new();
+    if let Some(c) = config.long_conv3 {
+        parts.push(format!("E_L's third layer {}", layer(c)));
+    }
+    if let Some(c) = config.short_conv3 {
+        parts.push(format!("E_S's third layer {}", layer(c)));
+    }
+    if let Some(k) = config.short_decoder_k {
+        parts.push(format!("D_S's graphs on {k} neighbours"));
+    }
+    parts.join(", ")
 }
 
 /// Batches `first..` on a thread of their own, two ahead of the trainer.
@@ -266,11 +326,13 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                         "--teacher starts from the teacher's weights; drop --init-long".into(),
                     );
                 }
-                let cheap = CheapConv {
-                    rank: args.long_rank,
-                    k: args.long_k3,
+                let layers = StudentLayers {
+                    long: CheapConv::new(Some(args.long_rank), args.long_k3),
+                    short_rank: args.short_rank,
+                    short_k3: args.short_k3,
+                    short_decoder_k: args.short_decoder_k,
                 };
-                distilled_student(teacher, cheap, &device)?
+                distilled_student(teacher, layers, &device)?
             }
             None => {
                 let config = preset(&args.preset)?;
@@ -314,17 +376,12 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 config.lambda,
                 config.lr_description(),
                 match &config.distill {
-                    Some(d) => {
-                        let cheap = config
-                            .model
-                            .long_conv3
-                            .expect("a distilled run has a cheap layer");
-                        format!(
-                            "distilled from {} (first two E_L layers and D_L frozen; third layer \
-                             factored to rank {} on {} neighbours; μ = {})",
-                            d.teacher, cheap.rank, cheap.k, d.weight
-                        )
-                    }
+                    Some(d) => format!(
+                        "distilled from {} (first two E_L layers and D_L frozen; {}; μ = {})",
+                        d.teacher,
+                        describe_cheap_layers(&config.model),
+                        d.weight
+                    ),
                     None if config.train_long => "trained".into(),
                     None => "frozen".into(),
                 },

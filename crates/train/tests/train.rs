@@ -171,7 +171,7 @@ fn measure_prints_a_row_per_preset() {
 }
 
 #[test]
-fn a_distillation_trains_a_cheaper_long_encoder_from_a_teacher_and_resumes() {
+fn a_distillation_trains_cheaper_layers_from_a_teacher_and_resumes() {
     let dir = tempfile::tempdir().unwrap();
     // The teacher: one step of a tiny fast-preset run.
     let teacher_dir = dir.path().join("teacher");
@@ -242,7 +242,7 @@ fn a_distillation_trains_a_cheaper_long_encoder_from_a_teacher_and_resumes() {
     let (student, meta) = load(&student_dir.join("run/step-0000003/model.bpk"));
     assert_eq!(
         meta.config.long_conv3,
-        Some(hybridpf_model::CheapConv { rank: 8, k: 8 })
+        Some(hybridpf_model::CheapConv::new(Some(8), 8))
     );
     assert!(meta.provenance.contains("distilled"), "{}", meta.provenance);
     let values = |t: burn::prelude::Tensor<2>| t.into_data().try_to_vec::<f32>().unwrap();
@@ -263,19 +263,63 @@ fn a_distillation_trains_a_cheaper_long_encoder_from_a_teacher_and_resumes() {
     let short = |m: &hybridpf_model::HybridPf| values(m.short_encoder.conv1.edge_out.weight.val());
     assert_ne!(short(&student), short(&teacher_model));
 
-    // A student cannot teach: its third layer is already the cheap one.
+    // A student teaches a cheaper one: E_L's factored layer re-factored to a
+    // lower rank, E_S's third layer and D_S's graphs made cheaper too.
+    let grandchild = dir.path().join("grandchild");
     let again = train(
-        &dir.path().join("grandchild"),
+        &grandchild,
         &[
             "--teacher",
             student_dir
                 .join("run/step-0000003/model.bpk")
                 .to_str()
                 .unwrap(),
+            "--long-rank",
+            "4",
+            "--long-k3",
+            "8",
+            "--short-rank",
+            "16",
+            "--short-k3",
+            "8",
+            "--short-decoder-k",
+            "8",
+            "--steps",
+            "1",
+            "--no-final-validation",
+        ],
+    );
+    assert!(
+        again.status.success(),
+        "{}",
+        String::from_utf8_lossy(&again.stderr)
+    );
+    let (cheaper, meta) = load(&grandchild.join("run/step-0000001/model.bpk"));
+    let c = &meta.config;
+    assert_eq!(
+        c.long_conv3,
+        Some(hybridpf_model::CheapConv::new(Some(4), 8))
+    );
+    assert_eq!(
+        c.short_conv3,
+        Some(hybridpf_model::CheapConv::new(Some(16), 8))
+    );
+    assert_eq!(c.short_decoder_k, Some(8));
+    assert_eq!(cheaper.short_encoder.k3, 8);
+    assert_eq!(cheaper.short_edge_decoder.as_ref().unwrap().k, 8);
+    assert_eq!(conv1(&cheaper), conv1(&teacher_model));
+    // Out-of-range sizes are refused before anything is written.
+    let refused = train(
+        &dir.path().join("refused"),
+        &[
+            "--teacher",
+            teacher.to_str().unwrap(),
+            "--short-rank",
+            "1000",
             "--steps",
             "1",
         ],
     );
-    assert!(!again.status.success());
-    assert!(String::from_utf8_lossy(&again.stderr).contains("already"));
+    assert!(!refused.status.success());
+    assert!(String::from_utf8_lossy(&refused.stderr).contains("--short-rank 1 to 128"));
 }
