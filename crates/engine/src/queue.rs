@@ -224,7 +224,15 @@ impl Engine {
         self.commands
             .send(Command::Push(job))
             .map_err(|_| EngineError::ShuttingDown)?;
-        let (outputs, mut timings) = answer.await.map_err(|_| EngineError::ShuttingDown)??;
+        // The deadline also bounds a batch already running: the answer is
+        // not awaited past it (`_abandon` then drops what is still queued).
+        let answer = match deadline {
+            Some(d) => tokio::time::timeout_at(d.into(), answer)
+                .await
+                .map_err(|_| EngineError::DeadlineExceeded)?,
+            None => answer.await,
+        };
+        let (outputs, mut timings) = answer.map_err(|_| EngineError::ShuttingDown)??;
         let stitch_start = Instant::now();
         let stitched = tokio::task::spawn_blocking(move || plan.stitch(&points, &inputs, &outputs))
             .await

@@ -189,6 +189,19 @@ async fn expired_requests_fail_with_deadline_exceeded() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_deadline_also_bounds_a_batch_already_running() {
+    // One batch holds every patch and takes 1.5 s; the deadline is 150 ms.
+    let s = start(1500, 1000, 64);
+    let deadline = Instant::now() + Duration::from_millis(150);
+    let r = s
+        .engine
+        .filter(cloud(1000, 1), StepSchedule::default(), Some(deadline))
+        .await;
+    assert_eq!(r.unwrap_err(), EngineError::DeadlineExceeded);
+    assert!(Instant::now() < deadline + Duration::from_millis(1000));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn closing_stops_admission_and_drains_accepted_work() {
     let s = start(50, 1000, 8);
     let schedule = StepSchedule::default();
