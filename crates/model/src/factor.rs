@@ -89,18 +89,18 @@ fn linear(weight: Vec<f32>, shape: [usize; 2], bias: Option<Tensor<1>>, device: 
     }
 }
 
-/// `a · b` for row-major `rows × inner` and `inner × cols` matrices.
+/// `a · b` for row-major `rows × inner` and `inner × cols` matrices, summed in f64.
 fn matmul(a: &[f32], b: &[f32], rows: usize, inner: usize, cols: usize) -> Vec<f32> {
-    let mut out = vec![0.0f32; rows * cols];
+    let mut out = vec![0.0f64; rows * cols];
     for i in 0..rows {
         for r in 0..inner {
             let x = a[i * inner + r] as f64;
             for c in 0..cols {
-                out[i * cols + c] += (x * b[r * cols + c] as f64) as f32;
+                out[i * cols + c] += x * b[r * cols + c] as f64;
             }
         }
     }
-    out
+    out.into_iter().map(|v| v as f32).collect()
 }
 
 impl FeatureEncoder {

@@ -93,28 +93,18 @@ impl HybridPf {
     /// The score s(x, E_L(x)) and E_L's intermediates.
     pub fn forward(&self, x: Tensor<3>) -> HybridPfOutput {
         let (long, graph1) = self.long_features(x.clone());
-        let score = self.short_score(x, &graph1, long.features.clone());
-        HybridPfOutput { long, score }
-    }
-
-    /// D_S(E_S([x ‖ h_L])) on xyz graph `graph1`.
-    fn short_score(
-        &self,
-        x: Tensor<3>,
-        graph1: &Tensor<3, Int>,
-        long_features: Tensor<3>,
-    ) -> Tensor<3> {
         let input = if self.long_conditioning {
-            Tensor::cat(vec![x, long_features], 2)
+            Tensor::cat(vec![x, long.features.clone()], 2)
         } else {
             x
         };
-        let short = self.short_encoder.forward(input, graph1);
-        match (&self.short_edge_decoder, &self.short_fc_decoder) {
+        let short = self.short_encoder.forward(input, &graph1);
+        let score = match (&self.short_edge_decoder, &self.short_fc_decoder) {
             (Some(d), _) => d.forward(short.features),
             (None, Some(d)) => d.forward(short.features),
             (None, None) => unreachable!("a HybridPf always has a short decoder"),
-        }
+        };
+        HybridPfOutput { long, score }
     }
 
     /// The score alone.
