@@ -143,7 +143,14 @@ pub fn edge_max(
 }
 
 /// out[..rows × n] = a[..rows × inner] · b (inner × n), all row-major.
-fn row_major_gemm(rows: usize, inner: usize, n: usize, a: &[f32], b: &[f32], out: &mut [f32]) {
+pub(crate) fn row_major_gemm(
+    rows: usize,
+    inner: usize,
+    n: usize,
+    a: &[f32],
+    b: &[f32],
+    out: &mut [f32],
+) {
     assert!(a.len() >= rows * inner && b.len() == inner * n && out.len() >= rows * n);
     // SAFETY: the assertion bounds every access: `a` holds rows × inner
     // floats, `b` inner × n, `out` rows × n, all row-major (column stride 1,

@@ -6,7 +6,7 @@ use burn::nn::Linear;
 use burn::prelude::*;
 
 use crate::config::CheapConv;
-use crate::cpu::floats;
+use crate::cpu::{floats, row_major_gemm};
 use crate::encoder::FeatureEncoder;
 use crate::network::HybridPf;
 
@@ -89,20 +89,6 @@ fn linear(weight: Vec<f32>, shape: [usize; 2], bias: Option<Tensor<1>>, device: 
     }
 }
 
-/// `a · b` for row-major `rows × inner` and `inner × cols` matrices, summed in f64.
-fn matmul(a: &[f32], b: &[f32], rows: usize, inner: usize, cols: usize) -> Vec<f32> {
-    let mut out = vec![0.0f64; rows * cols];
-    for i in 0..rows {
-        for r in 0..inner {
-            let x = a[i * inner + r] as f64;
-            for c in 0..cols {
-                out[i * cols + c] += x * b[r * cols + c] as f64;
-            }
-        }
-    }
-    out.into_iter().map(|v| v as f32).collect()
-}
-
 impl FeatureEncoder {
     /// This encoder with its third EdgeConv made cheap: the per-edge Linear
     /// (already factored or not) replaced by its best rank-`cheap.rank`
@@ -117,10 +103,9 @@ impl FeatureEncoder {
         let (w, c_in) = match &conv3.edge_down {
             Some(down) => {
                 let [c_in, _] = down.weight.dims();
-                (
-                    matmul(&floats(down.weight.val()), &out, c_in, inner, c_out),
-                    c_in,
-                )
+                let mut w = vec![0.0f32; c_in * c_out];
+                row_major_gemm(c_in, inner, c_out, &floats(down.weight.val()), &out, &mut w);
+                (w, c_in)
             }
             None => (out, inner),
         };

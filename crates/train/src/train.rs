@@ -222,13 +222,11 @@ fn distilled_student(
             c.long_widths[2], c.short_widths[2], c.k
         ));
     }
-    let mut config = c.clone().with_long_conv3(Some(layers.long));
-    if short.is_some() {
-        config.short_conv3 = short;
-    }
-    if layers.short_decoder_k.is_some() {
-        config.short_decoder_k = layers.short_decoder_k;
-    }
+    let config = c
+        .clone()
+        .with_long_conv3(Some(layers.long))
+        .with_short_conv3(short.or(c.short_conv3))
+        .with_short_decoder_k(layers.short_decoder_k.or(c.short_decoder_k));
     let model = model
         .with_cheap_layers(Some(layers.long), short, layers.short_decoder_k)
         .train();
