@@ -3,8 +3,7 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 use hybridpf_engine::{
-    BackendKind, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, auto_schedule,
-    filter_positions,
+    BackendKind, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, StepRule, filter_positions,
 };
 use hybridpf_model::StepSchedule;
 use hybridpf_pointcloud::Encoding;
@@ -134,15 +133,13 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
         coverage: args.coverage,
     };
 
-    let (mut denoiser, schedule): (Box<dyn PatchDenoiser>, StepSchedule) = if args.iterations
-        == Some(0)
-    {
+    let (mut denoiser, rule): (Box<dyn PatchDenoiser>, StepRule) = if args.iterations == Some(0) {
         (
             Box::new(Identity),
-            StepSchedule {
+            StepRule::Fixed(StepSchedule {
                 iterations: 0,
                 ..StepSchedule::default()
-            },
+            }),
         )
     } else {
         let (model, meta, device) = crate::models::load_on(args.backend, args.model.as_deref())?;
@@ -152,24 +149,17 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
                 meta.provenance
             );
         }
-        let schedule = match args.alpha {
-            Alpha::Fixed(alpha) => StepSchedule {
+        let rule = match args.alpha {
+            Alpha::Fixed(alpha) => StepRule::Fixed(StepSchedule {
                 alpha: alpha as f32,
                 iterations: args.iterations.unwrap_or(meta.default_iterations()),
+            }),
+            Alpha::Auto => StepRule::Auto {
+                table: meta.schedule.clone(),
+                iterations: args.iterations,
             },
-            Alpha::Auto => {
-                let (sigma, schedule) =
-                    auto_schedule(&cloud.positions, meta.schedule.as_ref(), args.iterations);
-                eprintln!(
-                    "alpha=auto: estimated noise {:.2} % of the bounding radius, α = {:.2}, {} steps",
-                    sigma * 100.0,
-                    schedule.alpha,
-                    schedule.iterations
-                );
-                schedule
-            }
         };
-        (Box::new(ModelDenoiser::new(model, device)), schedule)
+        (Box::new(ModelDenoiser::new(model, device)), rule)
     };
 
     let bar = if std::io::stderr().is_terminal() {
@@ -183,11 +173,11 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
             .progress_chars("=> "),
     );
     bar.set_message(format!("{} points", cloud.len()));
-    let filtered = filter_positions(
+    let (filtered, planned) = filter_positions(
         &cloud.positions,
         &config,
         denoiser.as_mut(),
-        schedule,
+        &rule,
         args.batch,
         &mut |done, total| {
             bar.set_length(total as u64);
@@ -196,6 +186,18 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
     )
     .map_err(|e| CliError::Pipeline(e.to_string()))?;
     bar.finish_and_clear();
+    if let Some(level) = planned.cloud_level {
+        let (lo, hi) = planned.level_range();
+        eprintln!(
+            "alpha=auto: estimated noise {:.2} % of the bounding radius ({:.2}–{:.2} % over {} patches), median α {:.2}, {} steps",
+            level * 100.0,
+            lo * 100.0,
+            hi * 100.0,
+            planned.steps.len(),
+            planned.median_alpha(),
+            planned.iterations
+        );
+    }
     cloud.positions = filtered;
     write_cloud(&args.output, &cloud, args.format.map(Encoding::from))
 }

@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use clap::Args;
 use hybridpf_engine::metrics::EngineMetrics;
-use hybridpf_engine::{Engine, ModelDenoiser, PatchConfig, QueueConfig};
+use hybridpf_engine::{Engine, ModelDenoiser, PatchConfig, QueueConfig, StepRule};
 use hybridpf_model::StepSchedule;
 use tokio::net::TcpListener;
 use tracing::info;
@@ -157,10 +157,10 @@ async fn serve(args: ServeArgs) -> Result<(), CliError> {
     engine
         .filter(
             Arc::new(warm),
-            StepSchedule {
+            StepRule::Fixed(StepSchedule {
                 alpha: 0.8,
                 iterations: 1,
-            },
+            }),
             None,
         )
         .await

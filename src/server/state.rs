@@ -4,7 +4,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-use hybridpf_engine::{Engine, Timings, auto_schedule};
+use hybridpf_engine::{Engine, StepRule, Timings};
 use hybridpf_model::{ModelMeta, StepSchedule};
 
 use super::errors::ServiceError;
@@ -105,29 +105,25 @@ impl AppState {
             n => n.map(|n| n as usize),
         };
         let points = Arc::new(points);
-        let schedule = match options.alpha {
+        let rule = match options.alpha {
             Some(alpha) if !(alpha.is_finite() && alpha > 0.0) => {
                 return Err(ServiceError::Malformed(
                     "alpha must be a positive number or 'auto'".into(),
                 ));
             }
-            Some(alpha) => StepSchedule {
+            Some(alpha) => StepRule::Fixed(StepSchedule {
                 alpha,
                 iterations: iterations.unwrap_or(self.meta.default_iterations()),
+            }),
+            None => StepRule::Auto {
+                table: self.meta.schedule.clone(),
+                iterations,
             },
-            None => {
-                let p = points.clone();
-                let table = self.meta.schedule.clone();
-                tokio::task::spawn_blocking(move || auto_schedule(&p, table.as_ref(), iterations))
-                    .await
-                    .map_err(|e| ServiceError::Internal(e.to_string()))?
-                    .1
-            }
         };
-        if schedule.iterations == 0 {
+        if rule.explicit_iterations() == Some(0) {
             let t = Timings::default();
             return Ok((Arc::try_unwrap(points).unwrap_or_else(|a| (*a).clone()), t));
         }
-        Ok(self.engine.filter(points, schedule, Some(deadline)).await?)
+        Ok(self.engine.filter(points, rule, Some(deadline)).await?)
     }
 }

@@ -2,7 +2,7 @@
 //! (burn's pure-Rust `flex` backend) or, with the `wgpu` feature, a GPU.
 
 use burn::prelude::*;
-use hybridpf_model::{HybridPf, StepSchedule, denoise};
+use hybridpf_model::{HybridPf, PatchStep, denoise_patches};
 
 use crate::pipeline::{DenoiseError, PatchDenoiser};
 
@@ -53,7 +53,8 @@ impl ModelDenoiser {
     fn run(
         &self,
         patches: &[Vec<[f32; 3]>],
-        schedule: StepSchedule,
+        iterations: usize,
+        steps: &[PatchStep],
     ) -> Result<Vec<f32>, DenoiseError> {
         let n = patches[0].len();
         let flat: Vec<f32> = patches
@@ -61,7 +62,7 @@ impl ModelDenoiser {
             .flat_map(|p| p.iter().flat_map(|q| *q))
             .collect();
         let x = Tensor::<3>::from_data(TensorData::new(flat, [patches.len(), n, 3]), &self.device);
-        denoise(&self.model, x, schedule)
+        denoise_patches(&self.model, x, iterations, steps)
             .into_data()
             .try_to_vec::<f32>()
             .map_err(|e| DenoiseError::Backend(format!("{e:?}")))
@@ -72,11 +73,19 @@ impl PatchDenoiser for ModelDenoiser {
     fn denoise(
         &mut self,
         patches: &[Vec<[f32; 3]>],
-        schedule: StepSchedule,
+        iterations: usize,
+        steps: &[PatchStep],
     ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
         let Some(first) = patches.first() else {
             return Ok(Vec::new());
         };
+        if steps.len() != patches.len() {
+            return Err(DenoiseError::Backend(format!(
+                "{} steps for {} patches",
+                steps.len(),
+                patches.len()
+            )));
+        }
         let n = first.len();
         if patches.iter().any(|p| p.len() != n) {
             return Err(DenoiseError::Backend(
@@ -91,13 +100,18 @@ impl PatchDenoiser for ModelDenoiser {
             // Two half batches at once on the CPU: each forward has stretches
             // on one thread (tensor copies, element-wise ops) that leave the
             // other core idle; the other half fills them.
-            let (a, b) = patches.split_at(patches.len() / 2);
-            let (a, b) = rayon::join(|| self.run(a, schedule), || self.run(b, schedule));
+            let half = patches.len() / 2;
+            let (a, b) = patches.split_at(half);
+            let (sa, sb) = steps.split_at(half);
+            let (a, b) = rayon::join(
+                || self.run(a, iterations, sa),
+                || self.run(b, iterations, sb),
+            );
             let mut values = a?;
             values.extend(b?);
             values
         } else {
-            self.run(patches, schedule)?
+            self.run(patches, iterations, steps)?
         };
         Ok(values
             .chunks_exact(n * 3)
@@ -124,14 +138,20 @@ mod tests {
                 .collect()
         };
         let patches: Vec<Vec<[f32; 3]>> = (0..5).map(|p| patch(p as f32)).collect();
-        let schedule = StepSchedule {
-            alpha: 1.0,
-            iterations: 2,
-        };
-        let batched = denoiser.denoise(&patches, schedule).unwrap();
+        // Different steps per patch, one of them bounded.
+        let steps: Vec<PatchStep> = (0..5)
+            .map(|p| PatchStep {
+                alpha: 0.5 + 0.2 * p as f32,
+                max_displacement: if p == 3 { 0.01 } else { f32::INFINITY },
+                scale: if p == 1 { 2.0 } else { 1.0 },
+            })
+            .collect();
+        let batched = denoiser.denoise(&patches, 2, &steps).unwrap();
         assert_eq!(batched.len(), patches.len());
-        for (p, out) in patches.iter().zip(&batched) {
-            let alone = denoiser.denoise(std::slice::from_ref(p), schedule).unwrap();
+        for ((p, out), step) in patches.iter().zip(&batched).zip(&steps) {
+            let alone = denoiser
+                .denoise(std::slice::from_ref(p), 2, std::slice::from_ref(step))
+                .unwrap();
             assert_eq!(alone[0].len(), out.len());
             let worst = alone[0]
                 .iter()
@@ -140,6 +160,21 @@ mod tests {
                 .fold(0.0f32, f32::max);
             assert!(worst < 1e-5, "{worst}");
             assert_ne!(&alone[0], p, "the network moved the points");
+            let moved = p
+                .iter()
+                .zip(out)
+                .map(|(a, b)| (0..3).map(|c| (a[c] - b[c]).powi(2)).sum::<f32>().sqrt())
+                .fold(0.0f32, f32::max);
+            assert!(
+                moved <= step.max_displacement * 1.0001,
+                "{moved} > {step:?}"
+            );
+            if step.max_displacement.is_finite() {
+                assert!(
+                    moved > 0.9 * step.max_displacement,
+                    "the bound binds: {moved}"
+                );
+            }
         }
     }
 }

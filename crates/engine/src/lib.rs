@@ -9,5 +9,7 @@ pub mod queue;
 
 pub use executor::{BackendKind, ModelDenoiser};
 pub use patching::{DEFAULT_COVERAGE, PatchConfig, PatchPlan};
-pub use pipeline::{DenoiseError, Identity, PatchDenoiser, auto_schedule, filter_positions};
+pub use pipeline::{
+    DenoiseError, Identity, PatchDenoiser, PlannedSteps, StepRule, filter_positions, plan_steps,
+};
 pub use queue::{Engine, EngineError, QueueConfig, Timings};

@@ -1,7 +1,7 @@
 //! The filter pipeline on positions: patch → denoise each patch → stitch.
 
-use hybridpf_model::{ScheduleTable, StepSchedule, schedule_for};
-use hybridpf_pointcloud::noise_level::estimate_noise_level;
+use hybridpf_model::{PatchStep, ScheduleTable, StepSchedule, schedule_for};
+use hybridpf_pointcloud::noise_level::NoiseField;
 use thiserror::Error;
 
 use crate::patching::{PatchConfig, PatchPlan};
@@ -15,12 +15,14 @@ pub enum DenoiseError {
 }
 
 /// Anything that denoises a batch of equally sized, seed-centred patches in
-/// unit-sphere units and returns the moved points in the same order.
+/// unit-sphere units, `iterations` steps each, patch `p` stepped as
+/// `steps[p]`, and returns the moved points in the same order.
 pub trait PatchDenoiser {
     fn denoise(
         &mut self,
         patches: &[Vec<[f32; 3]>],
-        schedule: StepSchedule,
+        iterations: usize,
+        steps: &[PatchStep],
     ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError>;
 }
 
@@ -31,42 +33,167 @@ impl PatchDenoiser for Identity {
     fn denoise(
         &mut self,
         patches: &[Vec<[f32; 3]>],
-        _schedule: StepSchedule,
+        _iterations: usize,
+        _steps: &[PatchStep],
     ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
         Ok(patches.to_vec())
     }
 }
 
-/// `alpha=auto`: the model's schedule for the cloud's blindly estimated noise
-/// level (σ as a fraction of the bounding-sphere radius, 0 when it cannot be
-/// estimated); `iterations` overrides its step count. The CLI, the service
-/// and the trainer's validation all pick α here.
-pub fn auto_schedule(
-    points: &[[f64; 3]],
-    table: Option<&ScheduleTable>,
-    iterations: Option<usize>,
-) -> (f64, StepSchedule) {
-    let sigma = estimate_noise_level(points).unwrap_or(0.0);
-    (sigma, schedule_for(table, sigma, points.len(), iterations))
+/// How the patches of a request are stepped.
+#[derive(Clone, Debug, PartialEq)]
+pub enum StepRule {
+    /// An explicit α and step count for every patch, with no bound.
+    Fixed(StepSchedule),
+    /// `alpha=auto`: each patch's noise level is estimated from its own
+    /// points, its α comes from the model's table (`None`: the paper's) at
+    /// that level, and its points move at most the table's bound in
+    /// multiples of that level; `iterations` overrides the table's count.
+    Auto {
+        table: Option<ScheduleTable>,
+        iterations: Option<usize>,
+    },
+    /// One α for the whole cloud from the whole cloud's estimated level, no
+    /// bound: `alpha=auto` as it was before levels were local, kept to
+    /// measure against.
+    AutoCloud {
+        table: Option<ScheduleTable>,
+        iterations: Option<usize>,
+    },
+}
+
+impl StepRule {
+    /// The step count, where it is known before the cloud is seen.
+    pub fn explicit_iterations(&self) -> Option<usize> {
+        match self {
+            StepRule::Fixed(s) => Some(s.iterations),
+            StepRule::Auto { iterations, .. } | StepRule::AutoCloud { iterations, .. } => {
+                *iterations
+            }
+        }
+    }
+}
+
+/// The steps of every patch of one plan.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PlannedSteps {
+    pub iterations: usize,
+    /// One per patch of the plan.
+    pub steps: Vec<PatchStep>,
+    /// Each patch's estimated noise level (fraction of the bounding-sphere
+    /// radius); empty for a fixed rule.
+    pub levels: Vec<f64>,
+    /// The whole cloud's estimated level (`None` for a fixed rule).
+    pub cloud_level: Option<f64>,
+}
+
+impl PlannedSteps {
+    /// The median of the patches' α (the one α of a fixed rule).
+    pub fn median_alpha(&self) -> f32 {
+        let mut a: Vec<f32> = self.steps.iter().map(|s| s.alpha).collect();
+        a.sort_by(f32::total_cmp);
+        a.get(a.len() / 2).copied().unwrap_or(0.0)
+    }
+
+    /// The lowest and highest patch level (0, 0 for a fixed rule).
+    pub fn level_range(&self) -> (f64, f64) {
+        let lo = self.levels.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = self.levels.iter().copied().fold(0.0, f64::max);
+        if lo.is_finite() { (lo, hi) } else { (0.0, 0.0) }
+    }
+}
+
+/// Each patch's steps under `rule`. The CLI, the service and the trainer's
+/// validation all step patches through here.
+pub fn plan_steps(points: &[[f64; 3]], plan: &PatchPlan, rule: &StepRule) -> PlannedSteps {
+    let patches = plan.patches.len();
+    match rule {
+        StepRule::Fixed(schedule) => PlannedSteps {
+            iterations: schedule.iterations,
+            steps: vec![PatchStep::unbounded(schedule.alpha); patches],
+            levels: Vec::new(),
+            cloud_level: None,
+        },
+        StepRule::AutoCloud { table, iterations } => {
+            let level = NoiseField::estimate(points).map_or(0.0, |f| f.cloud_level());
+            let schedule = schedule_for(table.as_ref(), level, points.len(), *iterations);
+            PlannedSteps {
+                iterations: schedule.iterations,
+                steps: vec![PatchStep::unbounded(schedule.alpha); patches],
+                levels: vec![level; patches],
+                cloud_level: Some(level),
+            }
+        }
+        StepRule::Auto { table, iterations } => {
+            let field = NoiseField::estimate(points);
+            let cloud_level = field.as_ref().map_or(0.0, |f| f.cloud_level());
+            let levels: Vec<f64> = plan
+                .patches
+                .iter()
+                .map(|p| {
+                    field.as_ref().map_or(cloud_level, |f| {
+                        f.level_of(p.members.iter().map(|&m| m as usize))
+                    })
+                })
+                .collect();
+            let bound = table.as_ref().map_or(
+                hybridpf_model::inference::PAPER_SCHEDULE.bound_sigmas,
+                |t| t.bound_sigmas,
+            );
+            let mut count = 0;
+            let steps = levels
+                .iter()
+                .map(|&level| {
+                    let schedule = schedule_for(table.as_ref(), level, points.len(), *iterations);
+                    count = schedule.iterations;
+                    PatchStep {
+                        alpha: schedule.alpha,
+                        max_displacement: bound.map_or(f32::INFINITY, |b| (b * level) as f32),
+                        scale: table
+                            .as_ref()
+                            .and_then(|t| t.noise_scale)
+                            .map_or(1.0, |n| n.factor(level) as f32),
+                    }
+                })
+                .collect();
+            let iterations = if patches == 0 {
+                schedule_for(table.as_ref(), cloud_level, points.len(), *iterations).iterations
+            } else {
+                count
+            };
+            // The cloud's level as reported: the median patch's.
+            let mut sorted = levels.clone();
+            sorted.sort_by(f64::total_cmp);
+            let median = sorted.get(sorted.len() / 2).copied().unwrap_or(cloud_level);
+            PlannedSteps {
+                iterations,
+                steps,
+                levels,
+                cloud_level: Some(median),
+            }
+        }
+    }
 }
 
 /// Filters `points` patch by patch, in batches of `batch` patches, calling
 /// `progress(done, total)` after each batch. Returns one position per input
-/// point, in input order.
+/// point, in input order, and the steps each patch took.
 pub fn filter_positions(
     points: &[[f64; 3]],
     config: &PatchConfig,
     denoiser: &mut dyn PatchDenoiser,
-    schedule: StepSchedule,
+    rule: &StepRule,
     batch: usize,
     progress: &mut dyn FnMut(usize, usize),
-) -> Result<Vec<[f64; 3]>, DenoiseError> {
+) -> Result<(Vec<[f64; 3]>, PlannedSteps), DenoiseError> {
     let plan = PatchPlan::new(points, config);
+    let planned = plan_steps(points, &plan, rule);
     let total = plan.patches.len();
     let inputs: Vec<Vec<[f32; 3]>> = (0..total).map(|p| plan.patch_input(points, p)).collect();
     let mut outputs = Vec::with_capacity(total);
-    for chunk in inputs.chunks(batch.max(1)) {
-        let out = denoiser.denoise(chunk, schedule)?;
+    let batch = batch.max(1);
+    for (chunk, steps) in inputs.chunks(batch).zip(planned.steps.chunks(batch)) {
+        let out = denoiser.denoise(chunk, planned.iterations, steps)?;
         if out.len() != chunk.len() {
             return Err(DenoiseError::WrongBatch {
                 expected: chunk.len(),
@@ -76,7 +203,7 @@ pub fn filter_positions(
         outputs.extend(out);
         progress(outputs.len(), total);
     }
-    Ok(plan.stitch(points, &inputs, &outputs))
+    Ok((plan.stitch(points, &inputs, &outputs), planned))
 }
 
 #[cfg(test)]
@@ -89,7 +216,8 @@ mod tests {
         fn denoise(
             &mut self,
             patches: &[Vec<[f32; 3]>],
-            _schedule: StepSchedule,
+            _iterations: usize,
+            _steps: &[PatchStep],
         ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
             Ok(patches
                 .iter()
@@ -111,11 +239,12 @@ mod tests {
                 coverage: 2.0,
             },
             &mut Identity,
-            StepSchedule::default(),
+            &StepRule::Fixed(StepSchedule::default()),
             7,
             &mut |d, t| calls.push((d, t)),
         )
-        .unwrap();
+        .unwrap()
+        .0;
         assert_eq!(out, pts);
         assert_eq!(calls.last().map(|c| c.0), calls.last().map(|c| c.1));
     }
@@ -133,11 +262,12 @@ mod tests {
             &pts,
             &config,
             &mut Shrink(0.5),
-            StepSchedule::default(),
+            &StepRule::Fixed(StepSchedule::default()),
             4,
             &mut |_, _| {},
         )
-        .unwrap();
+        .unwrap()
+        .0;
         let plan = PatchPlan::new(&pts, &config);
         for (i, p) in out.iter().enumerate() {
             // Shrinking towards the seed by half: the result is the midpoint of point and its owner's seed.
@@ -157,7 +287,8 @@ mod tests {
             fn denoise(
                 &mut self,
                 patches: &[Vec<[f32; 3]>],
-                _schedule: StepSchedule,
+                _iterations: usize,
+                _steps: &[PatchStep],
             ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
                 Ok(patches[1..].to_vec())
             }
@@ -170,7 +301,7 @@ mod tests {
                 coverage: 2.0,
             },
             &mut Lossy,
-            StepSchedule::default(),
+            &StepRule::Fixed(StepSchedule::default()),
             8,
             &mut |_, _| {},
         );

@@ -9,13 +9,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
-use hybridpf_model::StepSchedule;
+use hybridpf_model::PatchStep;
 use thiserror::Error;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc, oneshot};
 
 use crate::metrics::EngineMetrics;
 use crate::patching::{PatchConfig, PatchPlan};
-use crate::pipeline::PatchDenoiser;
+use crate::pipeline::{PatchDenoiser, StepRule, plan_steps};
 
 #[derive(Clone, Copy, Debug)]
 pub struct QueueConfig {
@@ -58,7 +58,9 @@ pub struct Timings {
 
 struct Job {
     patches: Arc<Vec<Vec<[f32; 3]>>>,
-    schedule: StepSchedule,
+    iterations: usize,
+    /// One per patch.
+    steps: Vec<PatchStep>,
     deadline: Option<Instant>,
     enqueued: Instant,
     state: Mutex<JobState>,
@@ -178,11 +180,12 @@ impl Engine {
         true
     }
 
-    /// Filters `points` (finite, non-empty) with `schedule`: patch, admit, queue, stitch.
+    /// Filters `points` (finite, non-empty) stepped by `rule`: patch, plan
+    /// each patch's steps, admit, queue, stitch.
     pub async fn filter(
         &self,
         points: Arc<Vec<[f64; 3]>>,
-        schedule: StepSchedule,
+        rule: StepRule,
         deadline: Option<Instant>,
     ) -> Result<(Vec<[f64; 3]>, Timings), EngineError> {
         if points.is_empty() {
@@ -191,12 +194,13 @@ impl Engine {
         let start = Instant::now();
         let patch_config = self.config.patch;
         let plan_points = points.clone();
-        let (plan, inputs) = tokio::task::spawn_blocking(move || {
+        let (plan, inputs, planned) = tokio::task::spawn_blocking(move || {
             let plan = PatchPlan::new(&plan_points, &patch_config);
+            let planned = plan_steps(&plan_points, &plan, &rule);
             let inputs: Vec<_> = (0..plan.patches.len())
                 .map(|p| plan.patch_input(&plan_points, p))
                 .collect();
-            (plan, inputs)
+            (plan, inputs, planned)
         })
         .await
         .map_err(|e| EngineError::Executor(e.to_string()))?;
@@ -206,7 +210,8 @@ impl Engine {
         let n = inputs.len();
         let job = Arc::new(Job {
             patches: inputs.clone(),
-            schedule,
+            iterations: planned.iterations,
+            steps: planned.steps,
             deadline,
             enqueued: Instant::now(),
             state: Mutex::new(JobState {
@@ -333,16 +338,16 @@ fn drop_dead(pending: &mut VecDeque<Entry>) {
     });
 }
 
-/// Up to `max` patches sharing the first one's schedule, in queue order.
+/// Up to `max` patches sharing the first one's step count, in queue order.
 fn take_batch(pending: &mut VecDeque<Entry>, max: usize) -> Vec<Entry> {
     let Some(first) = pending.front() else {
         return Vec::new();
     };
-    let schedule = first.job.schedule;
+    let iterations = first.job.iterations;
     let mut batch = Vec::with_capacity(max.min(pending.len()));
     let mut rest = VecDeque::with_capacity(pending.len());
     for e in pending.drain(..) {
-        if batch.len() < max && e.job.schedule == schedule {
+        if batch.len() < max && e.job.iterations == iterations {
             batch.push(e);
         } else {
             rest.push_back(e);
@@ -370,12 +375,13 @@ fn executor_loop(
             continue;
         }
         let started = Instant::now();
-        let schedule = batch[0].job.schedule;
+        let iterations = batch[0].job.iterations;
         let inputs: Vec<Vec<[f32; 3]>> = batch
             .iter()
             .map(|e| e.job.patches[e.patch].clone())
             .collect();
-        let result = denoiser.denoise(&inputs, schedule);
+        let steps: Vec<PatchStep> = batch.iter().map(|e| e.job.steps[e.patch]).collect();
+        let result = denoiser.denoise(&inputs, iterations, &steps);
         let seconds = started.elapsed().as_secs_f64();
         metrics.batch_size_patches.observe(batch.len() as f64);
         metrics.inference_seconds.observe(seconds);

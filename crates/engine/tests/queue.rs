@@ -6,8 +6,10 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use hybridpf_engine::metrics::EngineMetrics;
-use hybridpf_engine::{DenoiseError, Engine, EngineError, PatchConfig, PatchDenoiser, QueueConfig};
-use hybridpf_model::StepSchedule;
+use hybridpf_engine::{
+    DenoiseError, Engine, EngineError, PatchConfig, PatchDenoiser, QueueConfig, StepRule,
+};
+use hybridpf_model::{PatchStep, StepSchedule};
 
 /// Shrinks patches towards their seed, slowly, recording every batch size.
 struct Recorder {
@@ -20,15 +22,20 @@ impl PatchDenoiser for Recorder {
     fn denoise(
         &mut self,
         patches: &[Vec<[f32; 3]>],
-        schedule: StepSchedule,
+        _iterations: usize,
+        steps: &[PatchStep],
     ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
         std::thread::sleep(self.delay);
         self.batches.lock().unwrap().push(patches.len());
         self.patches_run.fetch_add(patches.len(), Ordering::SeqCst);
-        let f = 1.0 - 0.1 * schedule.alpha;
+        // Each patch shrinks by its own step's α.
         Ok(patches
             .iter()
-            .map(|p| p.iter().map(|q| q.map(|v| v * f)).collect())
+            .zip(steps)
+            .map(|(p, s)| {
+                let f = 1.0 - 0.1 * s.alpha;
+                p.iter().map(|q| q.map(|v| v * f)).collect()
+            })
             .collect())
     }
 }
@@ -81,31 +88,40 @@ fn start(delay_ms: u64, capacity: usize, max_batch: usize) -> Setup {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn concurrent_requests_share_batches_and_get_their_own_results() {
     let s = start(30, 10_000, 64);
-    let schedule = StepSchedule {
-        alpha: 1.0,
-        iterations: 1,
-    };
+    // Requests with different α share batches; each patch keeps its own.
+    let alpha = |i: usize| 1.0 + i as f32;
     let clouds: Vec<_> = (0..6).map(|i| cloud(500, i)).collect();
     let tasks: Vec<_> = clouds
         .iter()
-        .map(|c| {
+        .enumerate()
+        .map(|(i, c)| {
             let (e, c) = (s.engine.clone(), c.clone());
-            tokio::spawn(async move { e.filter(c, schedule, None).await })
+            let rule = StepRule::Fixed(StepSchedule {
+                alpha: alpha(i),
+                iterations: 1,
+            });
+            tokio::spawn(async move { e.filter(c, rule, None).await })
         })
         .collect();
-    for (task, c) in tasks.into_iter().zip(&clouds) {
-        let (out, timings) = task.await.unwrap().unwrap();
-        assert_eq!(out.len(), c.len());
-        assert!(timings.total >= timings.inference);
-        // Each point moved towards its owner patch's seed by 10 %, never swapped with another request's.
-        let moved = out.iter().zip(c.iter()).filter(|(a, b)| a != b).count();
-        assert!(moved > c.len() / 2);
-    }
-    let batches = s.batches.lock().unwrap().clone();
     let config = PatchConfig {
         patch_size: 50,
         coverage: 2.0,
     };
+    for (i, (task, c)) in tasks.into_iter().zip(&clouds).enumerate() {
+        let (out, timings) = task.await.unwrap().unwrap();
+        assert_eq!(out.len(), c.len());
+        assert!(timings.total >= timings.inference);
+        // Each point moved towards its owner patch's seed by its request's
+        // 0.1·α, never swapped with another request's.
+        let plan = hybridpf_engine::PatchPlan::new(c, &config);
+        let f = 0.1 * alpha(i) as f64;
+        for (j, (got, p)) in out.iter().zip(c.iter()).enumerate() {
+            let seed = c[plan.patches[plan.owner(j).patch as usize].seed as usize];
+            let want = [0, 1, 2].map(|a| p[a] + f * (seed[a] - p[a]));
+            assert!((0..3).all(|a| (got[a] - want[a]).abs() < 1e-5), "{i} {j}");
+        }
+    }
+    let batches = s.batches.lock().unwrap().clone();
     let planned: Vec<usize> = clouds
         .iter()
         .map(|c| hybridpf_engine::PatchPlan::new(c, &config).patches.len())
@@ -127,14 +143,17 @@ async fn concurrent_requests_share_batches_and_get_their_own_results() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn admission_fails_fast_when_full_and_refuses_oversize_clouds() {
     let s = start(200, 30, 8);
-    let schedule = StepSchedule::default();
+    let schedule = StepRule::Fixed(StepSchedule::default());
     let first = {
         let e = s.engine.clone();
-        tokio::spawn(async move { e.filter(cloud(500, 1), schedule, None).await })
+        {
+            let rule = schedule.clone();
+            tokio::spawn(async move { e.filter(cloud(500, 1), rule, None).await })
+        }
     };
     tokio::time::sleep(Duration::from_millis(100)).await;
     let t = Instant::now();
-    let second = s.engine.filter(cloud(500, 2), schedule, None).await;
+    let second = s.engine.filter(cloud(500, 2), schedule.clone(), None).await;
     assert!(
         matches!(second, Err(EngineError::QueueFull { needed, capacity: 30, .. }) if needed >= 20),
         "{second:?}"
@@ -158,9 +177,12 @@ async fn admission_fails_fast_when_full_and_refuses_oversize_clouds() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_cancelled_request_frees_its_patches_and_is_not_computed() {
     let s = start(100, 1000, 4);
-    let schedule = StepSchedule::default();
+    let schedule = StepRule::Fixed(StepSchedule::default());
     let e = s.engine.clone();
-    let task = tokio::spawn(async move { e.filter(cloud(1000, 1), schedule, None).await });
+    let task = {
+        let rule = schedule.clone();
+        tokio::spawn(async move { e.filter(cloud(1000, 1), rule, None).await })
+    };
     tokio::time::sleep(Duration::from_millis(150)).await;
     task.abort();
     let _ = task.await;
@@ -177,7 +199,7 @@ async fn a_cancelled_request_frees_its_patches_and_is_not_computed() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn expired_requests_fail_with_deadline_exceeded() {
     let s = start(100, 1000, 2);
-    let schedule = StepSchedule::default();
+    let schedule = StepRule::Fixed(StepSchedule::default());
     let deadline = Instant::now() + Duration::from_millis(150);
     let r = s
         .engine
@@ -195,7 +217,11 @@ async fn the_deadline_also_bounds_a_batch_already_running() {
     let deadline = Instant::now() + Duration::from_millis(150);
     let r = s
         .engine
-        .filter(cloud(1000, 1), StepSchedule::default(), Some(deadline))
+        .filter(
+            cloud(1000, 1),
+            StepRule::Fixed(StepSchedule::default()),
+            Some(deadline),
+        )
         .await;
     assert_eq!(r.unwrap_err(), EngineError::DeadlineExceeded);
     assert!(Instant::now() < deadline + Duration::from_millis(1000));
@@ -204,12 +230,15 @@ async fn the_deadline_also_bounds_a_batch_already_running() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn closing_stops_admission_and_drains_accepted_work() {
     let s = start(50, 1000, 8);
-    let schedule = StepSchedule::default();
+    let schedule = StepRule::Fixed(StepSchedule::default());
     let e = s.engine.clone();
-    let accepted = tokio::spawn(async move { e.filter(cloud(500, 1), schedule, None).await });
+    let accepted = {
+        let rule = schedule.clone();
+        tokio::spawn(async move { e.filter(cloud(500, 1), rule, None).await })
+    };
     tokio::time::sleep(Duration::from_millis(60)).await;
     s.engine.close();
-    let late = s.engine.filter(cloud(500, 2), schedule, None).await;
+    let late = s.engine.filter(cloud(500, 2), schedule.clone(), None).await;
     assert_eq!(late.unwrap_err(), EngineError::ShuttingDown);
     assert!(s.engine.drained(Duration::from_secs(10)).await);
     assert_eq!(accepted.await.unwrap().unwrap().0.len(), 500);

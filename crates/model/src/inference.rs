@@ -44,6 +44,8 @@ impl StepSchedule {
 /// of every model whose description carries none.
 pub static PAPER_SCHEDULE: LazyLock<ScheduleTable> = LazyLock::new(|| ScheduleTable {
     iterations: 4,
+    bound_sigmas: default_bound_sigmas(),
+    noise_scale: None,
     alpha: vec![
         AlphaRow {
             points: 10_000,
@@ -55,6 +57,33 @@ pub static PAPER_SCHEDULE: LazyLock<ScheduleTable> = LazyLock::new(|| ScheduleTa
         },
     ],
 });
+
+/// Patch magnification by noise level: factor = `sigma` / the patch's
+/// estimated level, clamped to [`min`, `max`].
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct NoiseScale {
+    pub sigma: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+impl NoiseScale {
+    /// The factor for a patch at estimated level `level`.
+    pub fn factor(&self, level: f64) -> f64 {
+        if level > 0.0 {
+            (self.sigma / level).clamp(self.min, self.max)
+        } else {
+            self.max
+        }
+    }
+}
+
+/// The displacement bound of tables that name none, in estimated σ.
+pub const DEFAULT_BOUND_SIGMAS: f64 = 3.0;
+
+fn default_bound_sigmas() -> Option<f64> {
+    Some(DEFAULT_BOUND_SIGMAS)
+}
 
 /// The most steps a schedule or a request may ask for.
 pub const MAX_ITERATIONS: usize = 32;
@@ -68,6 +97,19 @@ pub const MAX_ITERATIONS: usize = 32;
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct ScheduleTable {
     pub iterations: usize,
+    /// How far a point may move in all, in multiples of its patch's
+    /// estimated noise level (`None`: no bound). Normal noise of per-axis σ
+    /// puts a point further than 3σ from the surface once in 370, so a
+    /// bound of a few σ costs a correct estimate little, and stops the
+    /// network from pulling points across thin walls and blades or moving a
+    /// clean cloud. Tables written before the bound existed get the default.
+    #[serde(default = "default_bound_sigmas")]
+    pub bound_sigmas: Option<f64>,
+    /// Magnify (or shrink) each patch so that its estimated noise level
+    /// looks like this one (the network's training noise), within
+    /// `scale_range`; `None`: patches as they are.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub noise_scale: Option<NoiseScale>,
     /// One row per tuned cloud size, `points` ascending. α is interpolated
     /// in log N between neighbouring rows (as the paper scales its 3 % step
     /// between 10K and 50K) and held beyond the first and last.
@@ -125,6 +167,21 @@ impl ScheduleTable {
                 self.iterations
             ));
         }
+        if self.noise_scale.is_some_and(|n| {
+            !(n.sigma.is_finite()
+                && n.sigma > 0.0
+                && n.min > 0.0
+                && n.min <= n.max
+                && n.max.is_finite())
+        }) {
+            return Err("noise_scale needs σ > 0 and 0 < min ≤ max".into());
+        }
+        if self
+            .bound_sigmas
+            .is_some_and(|b| !(b.is_finite() && b > 0.0))
+        {
+            return Err("the displacement bound must be a positive number of σ".into());
+        }
         if self.alpha.is_empty() {
             return Err("no α rows".into());
         }
@@ -168,6 +225,29 @@ pub fn schedule_for(
     }
 }
 
+/// How one patch is stepped: its step size, and how far any of its points
+/// may move in all (unit-sphere units; `f32::INFINITY`: no bound).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct PatchStep {
+    pub alpha: f32,
+    pub max_displacement: f32,
+    /// The patch is magnified by this factor before the network sees it
+    /// (and its result shrunk back), so that its noise looks like the noise
+    /// the network was trained on; 1: as it is.
+    pub scale: f32,
+}
+
+impl PatchStep {
+    /// A step of `alpha` with no bound on the displacement, unscaled.
+    pub fn unbounded(alpha: f32) -> Self {
+        Self {
+            alpha,
+            max_displacement: f32::INFINITY,
+            scale: 1.0,
+        }
+    }
+}
+
 /// Denoises patches `x` [B, N, 3] (seed-centred, unit-sphere units).
 pub fn denoise(model: &HybridPf, x: Tensor<3>, schedule: StepSchedule) -> Tensor<3> {
     let mut x = x;
@@ -176,6 +256,48 @@ pub fn denoise(model: &HybridPf, x: Tensor<3>, schedule: StepSchedule) -> Tensor
         x = x + score.mul_scalar(schedule.alpha);
     }
     x
+}
+
+/// Denoises patches `x` [B, N, 3] with one [`PatchStep`] per patch: after
+/// every step each point's displacement from where it started is shortened
+/// to its patch's bound where it is longer (a point the network pushes far
+/// beyond the noise level, as on thin walls and blades, stops at the bound).
+pub fn denoise_patches(
+    model: &HybridPf,
+    x: Tensor<3>,
+    iterations: usize,
+    steps: &[PatchStep],
+) -> Tensor<3> {
+    let [b, _, _] = x.dims();
+    assert_eq!(steps.len(), b, "one step per patch");
+    let device = x.device();
+    let column =
+        |values: Vec<f32>| Tensor::<3>::from_data(TensorData::new(values, [b, 1, 1]), &device);
+    let alpha = column(steps.iter().map(|s| s.alpha).collect());
+    let bounded = steps.iter().any(|s| s.max_displacement.is_finite());
+    // The bound applies in the magnified frame, so it is magnified too.
+    let bound = column(
+        steps
+            .iter()
+            .map(|s| (s.max_displacement * s.scale).min(f32::MAX))
+            .collect(),
+    );
+    let scaled = steps.iter().any(|s| s.scale != 1.0);
+    let scale = column(steps.iter().map(|s| s.scale).collect());
+    let x = if scaled { x * scale.clone() } else { x };
+    let start = x.clone();
+    let mut x = x;
+    for _ in 0..iterations {
+        let score = model.score(x.clone());
+        x = x + score * alpha.clone();
+        if bounded {
+            let moved = x - start.clone();
+            let length = (moved.clone() * moved.clone()).sum_dim(2).sqrt(); // [B, N, 1]
+            let shrink = (bound.clone() / length.clamp_min(1e-12)).clamp_max(1.0);
+            x = start.clone() + moved * shrink;
+        }
+    }
+    if scaled { x / scale } else { x }
 }
 
 /// StraightPCF's VelocityModule inference with the LongModule alone: `steps`
@@ -228,6 +350,8 @@ mod tests {
     fn a_model_table_interpolates_in_noise_and_cloud_size_and_holds_outside() {
         let table = ScheduleTable {
             iterations: 2,
+            bound_sigmas: Some(3.0),
+            noise_scale: None,
             alpha: vec![
                 row(10_000, &[(0.01, 0.6), (0.02, 0.8), (0.03, 1.6)]),
                 row(50_000, &[(0.01, 0.6), (0.03, 2.0)]),
@@ -250,43 +374,72 @@ mod tests {
         let mid = (10_000f64 * 50_000.0).sqrt() as usize;
         assert!((at(0.03, mid) - 1.8).abs() < 1e-3);
         assert_eq!(table.for_noise(0.02, 10_000).iterations, 2);
+        // A table written before the bound existed gets the default one.
+        let old: ScheduleTable = serde_json::from_str(
+            r#"{"iterations": 2, "alpha": [{"points": 10000, "by_noise": [[0.01, 0.8]]}]}"#,
+        )
+        .unwrap();
+        assert_eq!(old.bound_sigmas, Some(DEFAULT_BOUND_SIGMAS));
         let good = row(10_000, &[(0.01, 1.0)]);
         for bad in [
             ScheduleTable {
                 iterations: 0,
+                bound_sigmas: None,
+                noise_scale: None,
                 alpha: vec![good.clone()],
             },
             ScheduleTable {
                 iterations: 2,
+                bound_sigmas: None,
+                noise_scale: None,
                 alpha: vec![],
             },
             ScheduleTable {
                 iterations: MAX_ITERATIONS + 1,
+                bound_sigmas: None,
+                noise_scale: None,
                 alpha: vec![good.clone()],
             },
             ScheduleTable {
                 iterations: 2,
+                bound_sigmas: None,
+                noise_scale: None,
                 alpha: vec![row(0, &[(0.01, 1.0)]), good.clone()],
             },
             ScheduleTable {
                 iterations: 2,
+                bound_sigmas: None,
+                noise_scale: None,
                 alpha: vec![row(10_000, &[])],
             },
             ScheduleTable {
                 iterations: 2,
+                bound_sigmas: None,
+                noise_scale: None,
                 alpha: vec![good.clone(), good.clone()],
             },
             ScheduleTable {
                 iterations: 2,
+                bound_sigmas: None,
+                noise_scale: None,
                 alpha: vec![row(10_000, &[(0.02, 1.0), (0.01, 1.0)])],
             },
             ScheduleTable {
                 iterations: 2,
+                bound_sigmas: None,
+                noise_scale: None,
                 alpha: vec![row(10_000, &[(0.01, -1.0)])],
             },
             ScheduleTable {
                 iterations: 2,
+                bound_sigmas: None,
+                noise_scale: None,
                 alpha: vec![row(10_000, &[(f64::NAN, 1.0)])],
+            },
+            ScheduleTable {
+                iterations: 2,
+                bound_sigmas: Some(0.0),
+                alpha: vec![good.clone()],
             },
         ] {
             assert!(bad.check().is_err(), "{bad:?}");

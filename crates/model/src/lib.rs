@@ -16,6 +16,9 @@ pub mod network;
 pub mod weights;
 
 pub use config::{CheapConv, HybridPfConfig, ParameterCounts, ShortDecoder};
-pub use inference::{AlphaRow, MAX_ITERATIONS, ScheduleTable, StepSchedule, denoise, schedule_for};
+pub use inference::{
+    AlphaRow, MAX_ITERATIONS, NoiseScale, PatchStep, ScheduleTable, StepSchedule, denoise,
+    denoise_patches, schedule_for,
+};
 pub use network::HybridPf;
 pub use weights::ModelMeta;

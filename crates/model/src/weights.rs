@@ -132,6 +132,8 @@ mod tests {
         assert_eq!(meta.default_iterations(), 4);
         meta.schedule = Some(ScheduleTable {
             iterations: 2,
+            bound_sigmas: Some(3.0),
+            noise_scale: None,
             alpha: vec![AlphaRow {
                 points: 10_000,
                 by_noise: vec![(0.01, 0.6), (0.03, 1.1)],
@@ -151,6 +153,8 @@ mod tests {
 
         meta.schedule = Some(ScheduleTable {
             iterations: 2,
+            bound_sigmas: Some(3.0),
+            noise_scale: None,
             alpha: vec![AlphaRow {
                 points: 10_000,
                 by_noise: vec![(0.03, 1.1), (0.01, 0.6)],

@@ -1,19 +1,25 @@
-//! Calibrates the blind noise estimator: for each quantile of the residual
-//! variances, the ratio estimate/σ (uncalibrated) on noisy samples of meshes.
-//! `cargo run --release --workspace --features wgpu --example calibrate_noise_level -- MESH...`
+//! Calibrates and checks the local noise estimator: on noisy samples of
+//! meshes (clean, 0.5–3 % Gaussian), the cloud's estimate and every patch's
+//! (the 1000 nearest points of ⌊1.5·N/1000⌋ farthest-point seeds, as the
+//! engine patches) over the true σ, uncalibrated, per quantile.
+//! `cargo run --release --workspace --features wgpu --example calibrate_noise_level -- [--quantile Q] MESH...`
 
 use hybridpf_pointcloud::TriangleMesh;
+use hybridpf_pointcloud::fps::farthest_point_sampling;
+use hybridpf_pointcloud::neighbours::KdIndex;
 use hybridpf_pointcloud::noise::{NoiseKind, add_noise};
-use hybridpf_pointcloud::noise_level::estimate_at_quantile;
+use hybridpf_pointcloud::noise_level::NoiseField;
 use hybridpf_pointcloud::sampling::sample_blue_noise;
 
 fn main() {
-    let quantiles = [0.5, 0.35, 0.25, 0.15];
-    println!(
-        "mesh points sigma {}",
-        quantiles.map(|q| format!("q{q}")).join(" ")
-    );
-    for path in std::env::args().skip(1) {
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    let mut quantile = 0.25;
+    if let Some(at) = args.iter().position(|a| a == "--quantile") {
+        quantile = args[at + 1].parse().expect("quantile");
+        args.drain(at..at + 2);
+    }
+    println!("mesh points sigma cloud patch_min patch_median patch_max seconds");
+    for path in args {
         let mesh = TriangleMesh::load(&path).expect("mesh");
         let name = std::path::Path::new(&path)
             .file_stem()
@@ -22,13 +28,36 @@ fn main() {
             .into_owned();
         for points in [10_000, 50_000] {
             let clean = sample_blue_noise(&mesh, points, 1);
-            for sigma in [0.005, 0.01, 0.02, 0.03] {
+            let index = KdIndex::new(&clean);
+            let seeds = farthest_point_sampling(&clean, points * 3 / 2 / 1000, 0);
+            let patches: Vec<Vec<usize>> = seeds
+                .iter()
+                .map(|&s| index.knn(&clean[s], 1000).iter().map(|n| n.index).collect())
+                .collect();
+            for sigma in [0.0, 0.005, 0.01, 0.02, 0.03] {
                 let noisy = add_noise(&clean, NoiseKind::Gaussian, sigma, 2);
-                let ratios =
-                    quantiles.map(|q| estimate_at_quantile(&noisy, q, 1.0).unwrap() / sigma);
+                let started = std::time::Instant::now();
+                let field = NoiseField::estimate_calibrated(&noisy, quantile, 1.0).unwrap();
+                let mut levels: Vec<f64> = patches
+                    .iter()
+                    .map(|p| field.level_of(p.iter().copied()))
+                    .collect();
+                let seconds = started.elapsed().as_secs_f64();
+                levels.sort_by(f64::total_cmp);
+                // Clean clouds: the level itself (as a % of the radius), else the ratio.
+                let show = |v: f64| {
+                    if sigma == 0.0 {
+                        format!("{:.3}%", v * 100.0)
+                    } else {
+                        format!("{:.3}", v / sigma)
+                    }
+                };
                 println!(
-                    "{name} {points} {sigma} {}",
-                    ratios.map(|r| format!("{r:.3}")).join(" ")
+                    "{name} {points} {sigma} {} {} {} {} {seconds:.2}",
+                    show(field.cloud_level()),
+                    show(levels[0]),
+                    show(levels[levels.len() / 2]),
+                    show(levels[levels.len() - 1]),
                 );
             }
         }

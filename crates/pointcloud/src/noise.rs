@@ -91,6 +91,28 @@ pub fn add_noise(points: &[[f64; 3]], kind: NoiseKind, level: f64, seed: u64) ->
         .collect()
 }
 
+/// Adds noise whose level varies over the cloud: `level(u)` at the point
+/// whose unit-sphere position is `u` (× the bounding-sphere radius), as in
+/// a LiDAR scan whose noise grows with range.
+pub fn add_noise_varying(
+    points: &[[f64; 3]],
+    kind: NoiseKind,
+    level: &dyn Fn(&[f64; 3]) -> f64,
+    seed: u64,
+) -> Vec<[f64; 3]> {
+    let Some(sphere) = UnitSphere::of(points) else {
+        return Vec::new();
+    };
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    points
+        .iter()
+        .map(|p| {
+            let n = noise_vector(kind, level(&sphere.apply(p)) * sphere.radius, &mut rng);
+            [p[0] + n[0], p[1] + n[1], p[2] + n[2]]
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

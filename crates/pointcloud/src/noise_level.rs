@@ -1,86 +1,222 @@
-//! Blind noise-level estimation, for `alpha=auto`: a service user does not know
-//! how noisy their scan is, and the step size should follow the noise.
+//! Blind, local noise-level estimation, for `alpha=auto`: a user does not
+//! know how noisy their scan is, the step size should follow the noise, and
+//! the noise of a real scan varies across it (LiDAR noise grows with range;
+//! merged stations differ), so the level is estimated per region, not once
+//! per cloud.
 //!
-//! Estimator: normalise the cloud to its unit sphere; at up to 3 000 evenly
-//! strided points take the k nearest neighbours, find the local normal by PCA
-//! and fit a quadric height field h = a·u² + b·uv + c·v² + d·u + e·v + f in
-//! that frame (least squares); the residual variance RSS/(k − 6) estimates the
-//! noise variance along the normal, which is σ² for isotropic noise of
-//! per-axis deviation σ, with the surface's curvature fitted away. The lower
-//! quartile over the sampled points is robust to edges and corners, which
-//! only add residual. Neighbourhoods must
-//! be wide compared with σ, or choosing them by distance cuts the noise off:
-//! the estimate is repeated with k grown until the k-th neighbour lies beyond
-//! six estimated σ (k at most 1024). A calibration constant measured on noisy
-//! samples of the training meshes maps the result to σ (measure it with the
-//! `calibrate_noise_level` example); the tests check it from 0.5 % to 3 % at
-//! 10K and 50K points on smooth and on sharp-edged shapes. Known limit: on
-//! gear-like shapes at 3 % the neighbourhoods grow wide enough to span teeth
-//! and the estimate reads up to about 2.5× high.
+//! Estimator ([`NoiseField`]): the cloud is normalised to its unit sphere.
+//! At evenly strided sample points a quadric height field h = a·u² + b·uv +
+//! c·v² + d·u + e·v + f is fitted to the neighbourhood in the PCA frame of
+//! its nearer half, robustly: least trimmed squares, starting from the
+//! plane through the sample point and refitted five times on the half of
+//! the points with the smallest residuals. Where a neighbourhood straddles
+//! an edge, a corner or both sides of a thin wall or wing, the fit keeps to
+//! the sheet the sample is on instead of reading the other sheet as noise
+//! (a clean airliner whose wings are thinner than the point spacing read as
+//! 1.1 % noise with an ordinary fit, 0.00 % with this one); on one noisy
+//! sheet the steps walk back to its middle. The trimmed residual variance,
+//! divided by what trimming leaves of a unit Gaussian's, estimates σ² along
+//! the normal.
+//!
+//! Neighbourhoods must be wide compared with σ, or choosing them by distance
+//! cuts the noise off; but wide neighbourhoods span holes and walls. So each
+//! sample is fitted at a ladder of scales: the same neighbour count in
+//! nested random subsets of the cloud (all points, ¼, 1/16, 1/64), which
+//! doubles the reach per rung at constant cost. A region (a patch's samples,
+//! or the whole cloud) takes the lowest rung whose median reach spans
+//! `REACH` estimated σ, and the lower quartile of its samples' values there
+//! (neighbourhoods that still straddle structure only ever add residual). A
+//! calibration constant measured on noisy samples of training meshes maps
+//! the result to σ (the `calibrate_noise_level` example).
 
 use crate::cloud::UnitSphere;
 use crate::mesh::{cross, dot};
 use crate::neighbours::{KdIndex, Neighbour};
 use rayon::prelude::*;
 
-const MIN_NEIGHBOURS: usize = 32;
-const MAX_NEIGHBOURS: usize = 1024;
-const SAMPLES: usize = 3000;
+/// Neighbours per fit, on every rung.
+const NEIGHBOURS: usize = 48;
+/// Each rung keeps one point in `RUNG_RATIO` of the one below.
+const RUNG_RATIO: u64 = 4;
+const RUNGS: usize = 4;
+/// Fewest points a rung's subset needs to be used.
+const MIN_RUNG_POINTS: usize = 4 * NEIGHBOURS;
+/// Samples: every `stride`-th point, with the stride chosen so that a cloud
+/// has about `TARGET_SAMPLES` samples but a 1000-point patch at least 80.
+const TARGET_SAMPLES: usize = 8000;
+const MAX_STRIDE: usize = 12;
+/// A region with fewer samples than this takes the level of the whole cloud.
+pub const MIN_REGION_SAMPLES: usize = 12;
 /// Neighbourhoods reach this many estimated σ.
 const REACH: f64 = 6.0;
-/// Calibration: σ ≈ CALIBRATION · √(median quadric residual variance).
-const CALIBRATION: f64 = 1.10;
-/// Which quantile of the per-neighbourhood residual variances is used: a low
-/// one, because neighbourhoods that straddle edges, corners or gear teeth
-/// only ever inflate the residual (the median read 2–3× too high on sharp
-/// shapes at 2 % noise; the lower quartile reads within 25 % there).
+/// Share of a neighbourhood kept by the trimmed fit: half, so that of two
+/// equal sheets one can be kept whole.
+const KEEP: f64 = 0.5;
+/// Concentration steps of the trimmed fit.
+const STEPS: usize = 5;
+/// E[z² | z among the central half of N(0, 1)]: 1 − 2·z₀φ(z₀)/0.5, z₀ = Φ⁻¹(0.75).
+const TRIMMED_VARIANCE: f64 = 0.1426;
+/// Calibration: σ ≈ CALIBRATION · (the region's residual level).
+const CALIBRATION: f64 = 1.0;
+/// Which quantile of the samples' residual levels a region takes.
 const QUANTILE: f64 = 0.25;
 
-/// The estimated per-axis noise standard deviation as a fraction of the
-/// cloud's bounding-sphere radius; `None` below `MIN_NEIGHBOURS + 1` points.
-pub fn estimate_noise_level(points: &[[f64; 3]]) -> Option<f64> {
-    estimate_at_quantile(points, QUANTILE, CALIBRATION)
+/// Residual level (√ of the trimmed residual variance over the trimming
+/// factor; not yet calibrated) and reach (distance to the farthest
+/// neighbour) of one sample's fit on one rung.
+#[derive(Clone, Copy, Debug)]
+struct Fit {
+    level: f32,
+    reach: f32,
 }
 
-/// The estimator with the quantile of the residual variances and the
-/// calibration given (for calibrating them).
-pub fn estimate_at_quantile(points: &[[f64; 3]], quantile: f64, calibration: f64) -> Option<f64> {
-    if points.len() <= MIN_NEIGHBOURS {
-        return None;
+/// Local noise levels of one cloud, for any region of it.
+pub struct NoiseField {
+    stride: usize,
+    points: usize,
+    /// Per sample (point `i · stride`), one fit per usable rung.
+    fits: Vec<Vec<Fit>>,
+    rungs: usize,
+    cloud: f64,
+    calibration: f64,
+    quantile: f64,
+}
+
+impl NoiseField {
+    /// Fits every sample; `None` for clouds too small to fit
+    /// (`MIN_RUNG_POINTS` points or fewer).
+    pub fn estimate(points: &[[f64; 3]]) -> Option<Self> {
+        Self::estimate_calibrated(points, QUANTILE, CALIBRATION)
     }
-    let sphere = UnitSphere::of(points)?;
-    let unit = sphere.apply_all(points);
-    let index = KdIndex::new(&unit);
-    let stride = (unit.len() / SAMPLES).max(1);
-    let samples: Vec<usize> = (0..unit.len()).step_by(stride).collect();
-    let mut k = MIN_NEIGHBOURS;
-    let mut sigma = 0.0;
-    for _ in 0..4 {
-        let fits: Vec<(f64, f64)> = samples
+
+    /// The estimator with the quantile and the calibration given (for
+    /// calibrating them).
+    pub fn estimate_calibrated(
+        points: &[[f64; 3]],
+        quantile: f64,
+        calibration: f64,
+    ) -> Option<Self> {
+        let n = points.len();
+        if n <= MIN_RUNG_POINTS {
+            return None;
+        }
+        let sphere = UnitSphere::of(points)?;
+        let unit = sphere.apply_all(points);
+        // Nested random subsets: a point is on rung r if its hash is
+        // divisible by RUNG_RATIOʳ. A hash, not a stride, because scans are
+        // stored in scan-line or grid order, where strides are not uniform.
+        let mut rung_points: Vec<Vec<[f64; 3]>> = vec![unit.clone()];
+        for r in 1..RUNGS {
+            let every = RUNG_RATIO.pow(r as u32);
+            let subset: Vec<[f64; 3]> = (0..n)
+                .filter(|&i| mix(i as u64) % every == 0)
+                .map(|i| unit[i])
+                .collect();
+            if subset.len() < MIN_RUNG_POINTS {
+                break;
+            }
+            rung_points.push(subset);
+        }
+        let indices: Vec<KdIndex> = rung_points.iter().map(|p| KdIndex::new(p)).collect();
+        let stride = (n / TARGET_SAMPLES).clamp(1, MAX_STRIDE);
+        let fits: Vec<Vec<Fit>> = (0..n)
+            .step_by(stride)
+            .collect::<Vec<_>>()
             .par_iter()
             .map(|&i| {
-                let nbrs = index.knn(&unit[i], k);
-                let reach = nbrs.last().map_or(0.0, |n| n.dist2.sqrt());
-                (quadric_residual_variance(&unit, &nbrs), reach)
+                rung_points
+                    .iter()
+                    .zip(&indices)
+                    .map(|(pts, index)| {
+                        let nbrs = index.knn(&unit[i], NEIGHBOURS);
+                        let reach = nbrs.last().map_or(0.0, |nb| nb.dist2.sqrt());
+                        Fit {
+                            level: trimmed_residual_level(pts, &nbrs, &unit[i]) as f32,
+                            reach: reach as f32,
+                        }
+                    })
+                    .collect()
             })
             .collect();
-        let mut variances: Vec<f64> = fits.iter().map(|f| f.0).collect();
-        let mut reaches: Vec<f64> = fits.iter().map(|f| f.1).collect();
-        // Neighbourhoods are sized from the uncalibrated value, so the
-        // calibration does not feed back into how much edge they take in.
-        let raw = quantile_of(&mut variances, quantile).max(0.0).sqrt();
-        sigma = calibration * raw;
-        let reach = median(&mut reaches);
-        if reach >= REACH * raw || k == MAX_NEIGHBOURS || k >= unit.len() - 1 {
-            break;
-        }
-        // Neighbour count grows with the square of the radius on a surface.
-        let grow = (REACH * raw / reach.max(1e-12)).powi(2);
-        k = ((k as f64 * grow).ceil() as usize)
-            .clamp(k + 1, MAX_NEIGHBOURS)
-            .min(unit.len() - 1);
+        let mut field = Self {
+            stride,
+            points: n,
+            rungs: rung_points.len(),
+            fits,
+            cloud: 0.0,
+            calibration,
+            quantile,
+        };
+        let all: Vec<usize> = (0..field.fits.len()).collect();
+        field.cloud = field.level_of_samples(&all);
+        Some(field)
     }
-    Some(sigma)
+
+    /// The noise level of the whole cloud.
+    pub fn cloud_level(&self) -> f64 {
+        self.cloud
+    }
+
+    /// The noise level of the region made of `members` (point indices), or
+    /// of the whole cloud if the region holds fewer than
+    /// `MIN_REGION_SAMPLES` samples.
+    pub fn level_of(&self, members: impl IntoIterator<Item = usize>) -> f64 {
+        let samples: Vec<usize> = members
+            .into_iter()
+            .filter(|&i| i < self.points && i % self.stride == 0)
+            .map(|i| i / self.stride)
+            .collect();
+        if samples.len() < MIN_REGION_SAMPLES {
+            return self.cloud;
+        }
+        self.level_of_samples(&samples)
+    }
+
+    fn level_of_samples(&self, samples: &[usize]) -> f64 {
+        let mut levels = Vec::with_capacity(samples.len());
+        let mut reaches = Vec::with_capacity(samples.len());
+        // (reach / REACH·level, level) of the rung that came closest.
+        let mut closest = (f64::NEG_INFINITY, 0.0);
+        for rung in 0..self.rungs {
+            levels.clear();
+            reaches.clear();
+            for &s in samples {
+                let fit = self.fits[s][rung];
+                levels.push(fit.level as f64);
+                reaches.push(fit.reach as f64);
+            }
+            let raw = quantile_of(&mut levels, self.quantile);
+            // Sized from the uncalibrated value, so the calibration does not
+            // feed back into how much structure the neighbourhoods take in.
+            let spans = median(&mut reaches) / (REACH * raw);
+            if spans >= 1.0 {
+                closest = (spans, raw);
+                break;
+            }
+            // No rung spans enough: wider ones took in structure (gear
+            // teeth, both sides of a thin part) faster than they reached
+            // further; the one that came closest reads least of it.
+            if spans > closest.0 {
+                closest = (spans, raw);
+            }
+        }
+        let sigma = self.calibration * closest.1;
+        if sigma.is_finite() { sigma } else { 0.0 }
+    }
+}
+
+/// The estimated per-axis noise standard deviation of the whole cloud as a
+/// fraction of its bounding-sphere radius; `None` for clouds too small.
+pub fn estimate_noise_level(points: &[[f64; 3]]) -> Option<f64> {
+    NoiseField::estimate(points).map(|f| f.cloud_level())
+}
+
+/// SplitMix64's finaliser: a well-mixed hash of a point's index.
+fn mix(mut z: u64) -> u64 {
+    z = z.wrapping_add(0x9e37_79b9_7f4a_7c15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+    z ^ (z >> 31)
 }
 
 fn quantile_of(values: &mut [f64], q: f64) -> f64 {
@@ -93,21 +229,23 @@ fn median(values: &mut [f64]) -> f64 {
     *values.select_nth_unstable_by(mid, f64::total_cmp).1
 }
 
-/// Residual variance of a least-squares quadric height field over the
-/// neighbourhood, in its PCA frame (∞ where the fit is degenerate).
-fn quadric_residual_variance(points: &[[f64; 3]], nbrs: &[Neighbour]) -> f64 {
-    let m = nbrs.len();
-    if m <= 6 {
-        return f64::INFINITY;
-    }
+/// (u², uv, v², u, v, 1) and h of each neighbour, in the PCA frame of the
+/// nearer half of the neighbourhood (its own sheet where it has two).
+fn local_rows(
+    points: &[[f64; 3]],
+    nbrs: &[Neighbour],
+    query: &[f64; 3],
+) -> (Vec<([f64; 6], f64)>, f64) {
+    let core = &nbrs[..nbrs.len().div_ceil(2).max(8).min(nbrs.len())];
+    let m = core.len() as f64;
     let mut mean = [0.0; 3];
-    for nb in nbrs {
+    for nb in core {
         for a in 0..3 {
-            mean[a] += points[nb.index][a] / m as f64;
+            mean[a] += points[nb.index][a] / m;
         }
     }
     let mut cov = [[0.0; 3]; 3];
-    for nb in nbrs {
+    for nb in core {
         let d = [0, 1, 2].map(|a| points[nb.index][a] - mean[a]);
         for i in 0..3 {
             for j in 0..3 {
@@ -118,10 +256,7 @@ fn quadric_residual_variance(points: &[[f64; 3]], nbrs: &[Neighbour]) -> f64 {
     let lambda = smallest_eigenvalue(&cov);
     let normal = eigenvector(&cov, lambda);
     let (tu, tv) = tangent_frame(&normal);
-    // Normal equations AᵀA·c = Aᵀh for the basis (u², uv, v², u, v, 1).
-    let mut ata = [[0.0f64; 6]; 6];
-    let mut ath = [0.0f64; 6];
-    let rows: Vec<([f64; 6], f64)> = nbrs
+    let rows = nbrs
         .iter()
         .map(|nb| {
             let d = [0, 1, 2].map(|a| points[nb.index][a] - mean[a]);
@@ -129,7 +264,16 @@ fn quadric_residual_variance(points: &[[f64; 3]], nbrs: &[Neighbour]) -> f64 {
             ([u * u, u * v, v * v, u, v, 1.0], h)
         })
         .collect();
-    for (basis, h) in &rows {
+    let q = [0, 1, 2].map(|a| query[a] - mean[a]);
+    (rows, dot(&q, &normal))
+}
+
+/// Least-squares quadric coefficients over the rows named by `use_rows`.
+fn fit_quadric(rows: &[([f64; 6], f64)], use_rows: &[usize]) -> Option<[f64; 6]> {
+    let mut ata = [[0.0f64; 6]; 6];
+    let mut ath = [0.0f64; 6];
+    for &r in use_rows {
+        let (basis, h) = &rows[r];
         for i in 0..6 {
             ath[i] += basis[i] * h;
             for j in 0..6 {
@@ -137,17 +281,55 @@ fn quadric_residual_variance(points: &[[f64; 3]], nbrs: &[Neighbour]) -> f64 {
             }
         }
     }
-    let Some(c) = solve6(ata, ath) else {
+    solve6(ata, ath)
+}
+
+fn residual(row: &([f64; 6], f64), c: &[f64; 6]) -> f64 {
+    row.1 - (0..6).map(|i| row.0[i] * c[i]).sum::<f64>()
+}
+
+/// Trimmed quadric residual level of one neighbourhood: least trimmed
+/// squares by concentration steps from a fit to the nearer half; ∞ where
+/// the fit is degenerate.
+fn trimmed_residual_level(points: &[[f64; 3]], nbrs: &[Neighbour], query: &[f64; 3]) -> f64 {
+    let m = nbrs.len();
+    if m < 16 {
+        return f64::INFINITY;
+    }
+    let (rows, query_height) = local_rows(points, nbrs, query);
+    let keep = ((m as f64 * KEEP).ceil() as usize).clamp(10, m);
+    // Start from the plane through the query point: where the neighbourhood
+    // holds two sheets (a thin wall, a wing), the query's own sheet is the
+    // one the concentration steps then lock onto; on one noisy sheet they
+    // walk back to its middle, as a trimmed mean walks to the mode.
+    let mut order: Vec<(f64, usize)> = rows
+        .iter()
+        .enumerate()
+        .map(|(i, r)| ((r.1 - query_height).powi(2), i))
+        .collect();
+    order.select_nth_unstable_by(keep - 1, |a, b| a.0.total_cmp(&b.0));
+    let mut chosen: Vec<usize> = order[..keep].iter().map(|o| o.1).collect();
+    let mut coefficients = None;
+    for _ in 0..STEPS {
+        let Some(c) = fit_quadric(&rows, &chosen) else {
+            break;
+        };
+        coefficients = Some(c);
+        order.clear();
+        order.extend(
+            rows.iter()
+                .enumerate()
+                .map(|(i, r)| (residual(r, &c).powi(2), i)),
+        );
+        order.select_nth_unstable_by(keep - 1, |a, b| a.0.total_cmp(&b.0));
+        chosen.clear();
+        chosen.extend(order[..keep].iter().map(|o| o.1));
+    }
+    let Some(c) = fit_quadric(&rows, &chosen).or(coefficients) else {
         return f64::INFINITY;
     };
-    let rss: f64 = rows
-        .iter()
-        .map(|(basis, h)| {
-            let fit: f64 = (0..6).map(|i| basis[i] * c[i]).sum();
-            (h - fit).powi(2)
-        })
-        .sum();
-    rss / (m - 6) as f64
+    let rss: f64 = chosen.iter().map(|&r| residual(&rows[r], &c).powi(2)).sum();
+    (rss / (keep - 6) as f64 / TRIMMED_VARIANCE).sqrt()
 }
 
 fn normalised(v: [f64; 3]) -> [f64; 3] {
@@ -268,7 +450,7 @@ mod tests {
             .collect();
         // A tilted plane fits exactly.
         let plane = grid(&|u, v| 0.3 * u - 0.2 * v);
-        assert!(quadric_residual_variance(&plane, &nbrs) < 1e-24);
+        assert!(trimmed_residual_level(&plane, &nbrs, &plane[210]) < 1e-12);
         // A curved patch: the plane-fit variance (smallest covariance eigenvalue) is
         // dominated by the curvature, the quadric residual is orders of magnitude smaller.
         let bowl = grid(&|u, v| 2.0 * u * u + v * v);
@@ -289,7 +471,7 @@ mod tests {
             }
             smallest_eigenvalue(&c)
         };
-        let quadric = quadric_residual_variance(&bowl, &nbrs);
+        let quadric = trimmed_residual_level(&bowl, &nbrs, &bowl[210]).powi(2);
         assert!(
             quadric < plane_variance * 1e-2,
             "{quadric} vs {plane_variance}"

@@ -16,8 +16,30 @@ use thiserror::Error;
 /// Resolutions every training shape is sampled at.
 pub const RESOLUTIONS: [usize; 3] = [10_000, 30_000, 50_000];
 
-/// Meshes held aside for validation (never trained on); named in the model card.
-pub const VALIDATION_MESHES: [&str; 5] = ["cactus", "helmet", "nefertiti", "pinion", "tripod"];
+/// Meshes held aside for validation (never trained on); named in the model
+/// card. Of every kind users bring: seven CAD and mechanical parts (flat
+/// faces and sharp edges: `cross`, `part`, `dragknob`, `spool`; teeth:
+/// `pinion`; thin walls between holes: `holes`; thin blades: `blade`) and
+/// six organic or thin-limbed shapes (`bones`, `cactus`, `helmet`,
+/// `lion-head`, `nefertiti`, `tripod`). Until the release model card says
+/// otherwise, the shipped model was trained before this split and saw
+/// eight of them (all but the first five-mesh split: cactus, helmet,
+/// nefertiti, pinion, tripod).
+pub const VALIDATION_MESHES: [&str; 13] = [
+    "blade",
+    "bones",
+    "cactus",
+    "cross",
+    "dragknob",
+    "helmet",
+    "holes",
+    "lion-head",
+    "nefertiti",
+    "part",
+    "pinion",
+    "spool",
+    "tripod",
+];
 
 /// Noise scale of the training pairs, in unit-sphere radii (σ_H).
 pub const SIGMA_H: f32 = 0.02;

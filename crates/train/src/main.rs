@@ -118,6 +118,9 @@ impl ValidationArgs {
             iterations: self.val_iterations,
             alpha: None,
             schedule: None,
+            per_cloud: false,
+            graded: None,
+            dump: None,
         }
     }
 }
@@ -160,6 +163,27 @@ struct ValidateArgs {
     /// A fixed step size instead of alpha=auto.
     #[arg(long)]
     alpha: Option<f32>,
+    /// alpha=auto with one level and α per cloud and no displacement bound
+    /// (the rule before levels were local), to measure against.
+    #[arg(long)]
+    per_cloud: bool,
+    /// The displacement bound in estimated σ instead of the model's (0: none).
+    #[arg(long)]
+    bound_sigmas: Option<f64>,
+    /// Magnify each patch so that its estimated level looks like SIGMA, by
+    /// a factor within MIN..MAX: `SIGMA,MIN,MAX` (0: none), instead of the model's.
+    #[arg(long, value_delimiter = ',')]
+    noise_scale: Option<Vec<f64>>,
+    /// Also a cell whose noise grows along x from the first level to the
+    /// second, e.g. `0.005,0.03`.
+    #[arg(long, value_delimiter = ',', num_args = 2)]
+    graded: Option<Vec<f64>>,
+    /// Write every cell's clean, noisy and filtered cloud and its result here.
+    #[arg(long)]
+    dump: Option<PathBuf>,
+    /// Also print a row per mesh and cell, and the cells made worse than their input.
+    #[arg(long)]
+    per_shape: bool,
 }
 
 fn run_validate(args: ValidateArgs) -> Result<(), String> {
@@ -190,6 +214,37 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
     let mut plan = args.validation.plan();
     plan.alpha = args.alpha;
     plan.schedule = meta.schedule.clone();
+    plan.per_cloud = args.per_cloud;
+    plan.dump = args.dump.clone();
+    plan.graded = args.graded.as_ref().map(|g| (g[0], g[1]));
+    if let Some(n) = &args.noise_scale {
+        let mut table = plan
+            .schedule
+            .clone()
+            .unwrap_or_else(|| hybridpf_model::inference::PAPER_SCHEDULE.clone());
+        table.noise_scale = match n.as_slice() {
+            [0.0] => None,
+            [sigma, min, max] => Some(hybridpf_model::NoiseScale {
+                sigma: *sigma,
+                min: *min,
+                max: *max,
+            }),
+            _ => return Err("--noise-scale takes SIGMA,MIN,MAX or 0".into()),
+        };
+        table.check()?;
+        plan.schedule = Some(table);
+    }
+    if let Some(b) = args.bound_sigmas {
+        if !(b.is_finite() && b >= 0.0) {
+            return Err("--bound-sigmas must be a number ≥ 0".into());
+        }
+        let mut table = plan
+            .schedule
+            .clone()
+            .unwrap_or_else(|| hybridpf_model::inference::PAPER_SCHEDULE.clone());
+        table.bound_sigmas = (b > 0.0).then_some(b);
+        plan.schedule = Some(table);
+    }
     eprintln!(
         "validating {} ({}) on {}",
         args.model.display(),
@@ -209,11 +264,15 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
         &plan,
         &mut |r| {
             eprintln!(
-                "{} {} {} {:.1}%: CD {:.2} → {:.2}, P2M {:.2} → {:.2} ({:.1} s)",
+                "{} {} {} {:.1}%: est. {:.2}% ({:.2}–{:.2}), α {:.2}: CD {:.2} → {:.2}, P2M {:.2} → {:.2} ({:.1} s)",
                 r.mesh,
                 r.points,
                 r.noise,
                 r.level * 100.0,
+                r.estimated_level * 100.0,
+                r.patch_levels.0 * 100.0,
+                r.patch_levels.1 * 100.0,
+                r.alpha,
                 r.noisy_cd,
                 r.cd,
                 r.noisy_p2m,
@@ -227,6 +286,15 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
     if let Some(path) = &args.json {
         std::fs::write(path, lines.join("\n") + "\n")
             .map_err(|e| format!("{}: {e}", path.display()))?;
+    }
+    if args.per_shape {
+        print!("{}\n", validate::per_shape_table(&results));
+        let harmed = validate::harmed(&results);
+        println!("cells made worse than their input: {}", harmed.len());
+        for line in harmed {
+            println!("- {line}");
+        }
+        println!();
     }
     print!(
         "{}",

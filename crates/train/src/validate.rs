@@ -6,10 +6,12 @@ use std::path::Path;
 use std::time::Instant;
 
 use burn::prelude::*;
-use hybridpf_engine::{ModelDenoiser, PatchConfig, auto_schedule, filter_positions};
-use hybridpf_model::{HybridPf, ScheduleTable};
+use hybridpf_engine::{ModelDenoiser, PatchConfig, StepRule, filter_positions};
+use hybridpf_model::{HybridPf, ScheduleTable, StepSchedule};
 use hybridpf_pointcloud::metrics::{chamfer_distance, point_to_mesh};
-use hybridpf_pointcloud::noise::{NoiseKind, add_noise};
+use hybridpf_pointcloud::noise::{NoiseKind, add_noise, add_noise_varying};
+use hybridpf_pointcloud::ply::write_ply;
+use hybridpf_pointcloud::{Encoding, PointCloud};
 
 use crate::data::{DataError, MeshFile, cached_sample, load_mesh};
 
@@ -20,7 +22,11 @@ pub struct ValidationResult {
     pub points: usize,
     pub noise: String,
     pub level: f64,
+    /// The whole cloud's estimated level (0 with a fixed α).
     pub estimated_level: f64,
+    /// The lowest and highest patch's estimated level.
+    pub patch_levels: (f64, f64),
+    /// The median patch's α.
     pub alpha: f32,
     pub iterations: usize,
     pub noisy_cd: f64,
@@ -43,6 +49,22 @@ pub struct ValidationPlan {
     pub alpha: Option<f32>,
     /// The model's alpha=auto schedule (`None`: the paper's table).
     pub schedule: Option<ScheduleTable>,
+    /// alpha=auto with one level and α per cloud and no bound (the rule
+    /// before levels were local) instead of per patch.
+    pub per_cloud: bool,
+    /// Also a cell whose noise grows linearly along x from the first level
+    /// to the second (unit-sphere x from −1 to 1).
+    pub graded: Option<(f64, f64)>,
+    /// Write each cell's clean and noisy clouds here (for the classical
+    /// references in `tools/classical`).
+    pub dump: Option<std::path::PathBuf>,
+}
+
+/// The noise of one cell.
+#[derive(Clone, Copy, Debug)]
+enum CellNoise {
+    Uniform(f64),
+    Graded(f64, f64),
 }
 
 pub fn noise_name(kind: NoiseKind) -> &'static str {
@@ -70,21 +92,58 @@ pub fn validate(
         let mesh = load_mesh(file)?;
         for &points in &plan.points {
             let clean = cached_sample(cache, file, points)?;
-            for &level in &plan.levels {
-                // A fixed seed per cell: every validation sees the same noisy clouds.
-                let seed = (points as u64) << 20 ^ (level * 1e4) as u64 ^ file.name.len() as u64;
-                let noisy = add_noise(&clean, plan.noise, level, seed);
+            let cells = plan
+                .levels
+                .iter()
+                .map(|&l| CellNoise::Uniform(l))
+                .chain(plan.graded.map(|(a, b)| CellNoise::Graded(a, b)));
+            for cell in cells {
+                let (level, noise_label, noisy) = match cell {
+                    CellNoise::Uniform(level) => {
+                        // A fixed seed per cell: every validation sees the same noisy clouds.
+                        let seed =
+                            (points as u64) << 20 ^ (level * 1e4) as u64 ^ file.name.len() as u64;
+                        let noisy = add_noise(&clean, plan.noise, level, seed);
+                        (level, noise_name(plan.noise).to_string(), noisy)
+                    }
+                    CellNoise::Graded(from, to) => {
+                        let seed = (points as u64) << 20 ^ 0x6ad ^ file.name.len() as u64;
+                        let at = move |u: &[f64; 3]| {
+                            from + (to - from) * (u[0].clamp(-1.0, 1.0) + 1.0) / 2.0
+                        };
+                        let noisy = add_noise_varying(&clean, plan.noise, &at, seed);
+                        let label = format!(
+                            "{} graded {}–{} % along x",
+                            noise_name(plan.noise),
+                            from * 100.0,
+                            to * 100.0
+                        );
+                        ((from + to) / 2.0, label, noisy)
+                    }
+                };
                 let started = Instant::now();
-                let (estimated, mut schedule) =
-                    auto_schedule(&noisy, plan.schedule.as_ref(), plan.iterations);
-                if let Some(alpha) = plan.alpha {
-                    schedule.alpha = alpha;
-                }
-                let filtered = filter_positions(
+                let rule = match plan.alpha {
+                    Some(alpha) => StepRule::Fixed(StepSchedule {
+                        alpha,
+                        iterations: plan
+                            .iterations
+                            .or(plan.schedule.as_ref().map(|t| t.iterations))
+                            .unwrap_or(StepSchedule::default().iterations),
+                    }),
+                    None if plan.per_cloud => StepRule::AutoCloud {
+                        table: plan.schedule.clone(),
+                        iterations: plan.iterations,
+                    },
+                    None => StepRule::Auto {
+                        table: plan.schedule.clone(),
+                        iterations: plan.iterations,
+                    },
+                };
+                let (filtered, planned) = filter_positions(
                     &noisy,
                     &plan.patch,
                     &mut denoiser,
-                    schedule,
+                    &rule,
                     plan.batch,
                     &mut |_, _| {},
                 )
@@ -96,23 +155,131 @@ pub fn validate(
                 let result = ValidationResult {
                     mesh: file.name.clone(),
                     points,
-                    noise: noise_name(plan.noise).into(),
+                    noise: noise_label,
                     level,
-                    estimated_level: estimated,
-                    alpha: schedule.alpha,
-                    iterations: schedule.iterations,
+                    estimated_level: planned.cloud_level.unwrap_or(0.0),
+                    patch_levels: planned.level_range(),
+                    alpha: planned.median_alpha(),
+                    iterations: planned.iterations,
                     noisy_cd: chamfer_distance(&noisy, &clean).expect("non-empty") * 1e4,
                     noisy_p2m: point_to_mesh(&noisy, &mesh).expect("non-empty") * 1e4,
                     cd: chamfer_distance(&filtered, &clean).expect("non-empty") * 1e4,
                     p2m: point_to_mesh(&filtered, &mesh).expect("non-empty") * 1e4,
                     seconds,
                 };
+                if let Some(dir) = &plan.dump {
+                    dump_cell(dir, file, &result, &clean, &noisy, &filtered)?;
+                }
                 report(&result);
                 results.push(result);
             }
         }
     }
     Ok(results)
+}
+
+/// Writes a cell's clean, noisy and filtered clouds (binary PLY) and its
+/// result as `NAME.clean.ply`, `NAME.noisy.ply`, `NAME.ours.ply`,
+/// `NAME.json` (the result, with `mesh` the mesh's path and `mesh_name`
+/// its name), NAME = mesh_points_noise_level.
+fn dump_cell(
+    dir: &Path,
+    file: &MeshFile,
+    result: &ValidationResult,
+    clean: &[[f64; 3]],
+    noisy: &[[f64; 3]],
+    filtered: &[[f64; 3]],
+) -> Result<(), DataError> {
+    let name = format!(
+        "{}_{}_{}_{:.4}",
+        result.mesh,
+        result.points,
+        result.noise.replace([' ', '%'], "").replace('–', "-"),
+        result.level
+    );
+    let fail = |e: std::io::Error| DataError::Cache {
+        path: dir.to_path_buf(),
+        message: e.to_string(),
+    };
+    std::fs::create_dir_all(dir).map_err(fail)?;
+    for (suffix, points) in [("clean", clean), ("noisy", noisy), ("ours", filtered)] {
+        let cloud = PointCloud::from_positions(points.to_vec());
+        std::fs::write(
+            dir.join(format!("{name}.{suffix}.ply")),
+            write_ply(&cloud, Some(Encoding::BinaryLittleEndian)),
+        )
+        .map_err(fail)?;
+    }
+    let mut meta = serde_json::to_value(result).expect("serialisable");
+    meta["cell"] = serde_json::Value::String(name.clone());
+    meta["mesh_name"] = serde_json::Value::String(result.mesh.clone());
+    meta["mesh"] = serde_json::Value::String(
+        std::fs::canonicalize(&file.path)
+            .unwrap_or(file.path.clone())
+            .display()
+            .to_string(),
+    );
+    std::fs::write(
+        dir.join(format!("{name}.json")),
+        serde_json::to_string_pretty(&meta).expect("serialisable"),
+    )
+    .map_err(fail)
+}
+
+/// One row per mesh and cell: filtered over noisy CD and P2M (below 1: the
+/// filter helped), and for a clean cell the CD and P2M themselves.
+pub fn per_shape_table(results: &[ValidationResult]) -> String {
+    let mut s = String::from(
+        "| mesh | points | noise | level | est. level (patches) | noisy CD | CD | CD ratio | noisy P2M | P2M | P2M ratio |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in results {
+        let ratio = |a: f64, b: f64| {
+            if b > 0.0 {
+                format!("{:.2}", a / b)
+            } else {
+                "–".into()
+            }
+        };
+        s += &format!(
+            "| {} | {} | {} | {:.1} % | {:.2} % ({:.2}–{:.2}) | {:.2} | {:.2} | {} | {:.2} | {:.2} | {} |\n",
+            r.mesh,
+            r.points,
+            r.noise,
+            r.level * 100.0,
+            r.estimated_level * 100.0,
+            r.patch_levels.0 * 100.0,
+            r.patch_levels.1 * 100.0,
+            r.noisy_cd,
+            r.cd,
+            ratio(r.cd, r.noisy_cd),
+            r.noisy_p2m,
+            r.p2m,
+            ratio(r.p2m, r.noisy_p2m),
+        );
+    }
+    s
+}
+
+/// Cells where the filter made the cloud worse than its input (CD or P2M
+/// above the noisy input's), as lines of text.
+pub fn harmed(results: &[ValidationResult]) -> Vec<String> {
+    results
+        .iter()
+        .filter(|r| r.noisy_cd > 0.0 && (r.cd > r.noisy_cd || r.p2m > r.noisy_p2m))
+        .map(|r| {
+            format!(
+                "{} {} {} {:.1} %: CD {:.2} → {:.2}, P2M {:.2} → {:.2}",
+                r.mesh,
+                r.points,
+                r.noise,
+                r.level * 100.0,
+                r.noisy_cd,
+                r.cd,
+                r.noisy_p2m,
+                r.p2m
+            )
+        })
+        .collect()
 }
 
 /// Mean CD and P2M per (points, noise, level), in the order first seen.
@@ -135,11 +302,22 @@ pub fn summarise(results: &[ValidationResult]) -> Vec<Summary> {
                     cd: 0.0,
                     p2m: 0.0,
                     seconds: 0.0,
+                    worst_cd_ratio: 0.0,
+                    worst_mesh: String::new(),
                 });
                 out.last_mut().expect("just pushed")
             }
         };
         s.shapes += 1;
+        let ratio = if r.noisy_cd > 0.0 {
+            r.cd / r.noisy_cd
+        } else {
+            r.cd
+        };
+        if ratio > s.worst_cd_ratio {
+            s.worst_cd_ratio = ratio;
+            s.worst_mesh = r.mesh.clone();
+        }
         s.noisy_cd += r.noisy_cd;
         s.noisy_p2m += r.noisy_p2m;
         s.cd += r.cd;
@@ -168,16 +346,20 @@ pub struct Summary {
     pub cd: f64,
     pub p2m: f64,
     pub seconds: f64,
+    /// The highest filtered / noisy CD of the cell's shapes (for a clean
+    /// cell, the highest CD), and whose.
+    pub worst_cd_ratio: f64,
+    pub worst_mesh: String,
 }
 
 /// A Markdown table of summaries (the model card's validation table).
 pub fn markdown_table(summaries: &[Summary]) -> String {
     let mut s = String::from(
-        "| points | noise | level | shapes | noisy CD | filtered CD | noisy P2M | filtered P2M | s / cloud |\n|---|---|---|---|---|---|---|---|---|\n",
+        "| points | noise | level | shapes | noisy CD | filtered CD | noisy P2M | filtered P2M | worst CD ratio (shape) | s / cloud |\n|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in summaries {
         s += &format!(
-            "| {} | {} | {:.1} % | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} |\n",
+            "| {} | {} | {:.1} % | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} ({}) | {:.1} |\n",
             r.points,
             r.noise,
             r.level * 100.0,
@@ -186,6 +368,8 @@ pub fn markdown_table(summaries: &[Summary]) -> String {
             r.cd,
             r.noisy_p2m,
             r.p2m,
+            r.worst_cd_ratio,
+            r.worst_mesh,
             r.seconds
         );
     }

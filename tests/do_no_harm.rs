@@ -1,0 +1,106 @@
+//! Do no harm, end to end through the CLI with the embedded model and all
+//! defaults: on shapes with thin walls between holes and with thin blades,
+//! where one blind noise level per cloud used to push α to its cap and
+//! overshoot, a noisy cloud comes back better than it went in, and a clean
+//! cloud comes back almost unmoved (CD ≤ 0.2× and P2M ≤ 0.4× of what 1 %
+//! noise costs the shape).
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn bin() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_hybridpf"))
+}
+
+fn mesh(name: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(format!("../shared/data/train-meshes/{name}.off"))
+}
+
+fn run(cmd: &mut Command) -> String {
+    let out = cmd.output().expect("binary runs");
+    assert!(
+        out.status.success(),
+        "{cmd:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// (CD, P2M) ×10⁴ of `cloud` against the clean sample and the mesh.
+fn eval(cloud: &Path, clean: &Path, mesh: &Path) -> (f64, f64) {
+    let json = run(bin()
+        .args(["eval", "--json", "--filtered"])
+        .arg(cloud)
+        .arg("--clean")
+        .arg(clean)
+        .arg("--mesh")
+        .arg(mesh));
+    let v: serde_json::Value = serde_json::from_str(&json).expect("eval prints JSON");
+    (
+        v["cd_x1e4"].as_f64().expect("cd"),
+        v["p2m_x1e4"].as_f64().expect("p2m"),
+    )
+}
+
+/// Noisy (level > 0) or clean input and filtered output, (CD, P2M) each.
+fn filter_case(dir: &Path, name: &str, level: f64) -> ((f64, f64), (f64, f64)) {
+    let m = mesh(name);
+    let clean = dir.join(format!("{name}.clean.ply"));
+    if !clean.exists() {
+        run(bin()
+            .arg("sample")
+            .arg(&m)
+            .arg(&clean)
+            .args(["--points", "10000", "--seed", "1"]));
+    }
+    let input = dir.join(format!("{name}.{level}.ply"));
+    run(bin().arg("noise").arg(&clean).arg(&input).args([
+        "--kind",
+        "gaussian",
+        "--level",
+        &level.to_string(),
+        "--seed",
+        "2",
+    ]));
+    let out = dir.join(format!("{name}.{level}.out.ply"));
+    run(bin().arg("filter").arg(&input).arg(&out));
+    (eval(&input, &clean, &m), eval(&out, &clean, &m))
+}
+
+fn check_shape(name: &str, levels: &[f64]) {
+    let dir = tempfile::tempdir().unwrap();
+    let (one_percent, _) = filter_case(dir.path(), name, 0.01);
+    for &level in levels {
+        let (input, output) = filter_case(dir.path(), name, level);
+        println!("{name} {level}: input {input:?} → output {output:?}");
+        if level == 0.0 {
+            assert!(
+                output.0 <= 0.2 * one_percent.0 && output.1 <= 0.4 * one_percent.1,
+                "{name}, clean: CD {:.2} / P2M {:.2} against 1 % noise's {:.2} / {:.2}",
+                output.0,
+                output.1,
+                one_percent.0,
+                one_percent.1
+            );
+        } else {
+            assert!(
+                output.0 < input.0 && output.1 < input.1,
+                "{name} at {level}: CD {:.2} → {:.2}, P2M {:.2} → {:.2}",
+                input.0,
+                output.0,
+                input.1,
+                output.1
+            );
+        }
+    }
+}
+
+#[test]
+fn thin_walls_between_holes_are_not_harmed() {
+    check_shape("holes", &[0.0, 0.005, 0.01, 0.02]);
+}
+
+#[test]
+fn thin_blades_are_not_harmed() {
+    check_shape("blade", &[0.0, 0.005, 0.01, 0.02]);
+}
