@@ -3,7 +3,8 @@
 
 Reads the cells that `hybridpf-train validate --dump DIR` wrote (NAME.json
 holds our CD and P2M, the noisy input's, the mesh, size, noise and level) and
-the sweep's results.json for the same DIR, and prints Markdown:
+the sweep's results.json for the same DIR (or, with --ours, the CD and P2M of
+another `validate --json` run on the same clouds), and prints Markdown:
 
 * per (points, noise, level): the classical configuration with the best mean
   CD over the shapes (and, separately, the best mean P2M), as a user tuning
@@ -23,8 +24,14 @@ import statistics
 import sys
 
 
-def load(cells_dir, results):
+def load(cells_dir, results, ours, meshes):
     sweep = json.load(open(results))["cells"]
+    override = {}
+    if ours:
+        for line in open(ours):
+            if line.strip():
+                r = json.loads(line)
+                override[(r["mesh"], r["points"], r["noise"], r["level"])] = r
     rows = []
     for entry in sorted(os.listdir(cells_dir)):
         if not entry.endswith(".json"):
@@ -33,6 +40,13 @@ def load(cells_dir, results):
         name = info.get("cell")
         if name is None or name not in sweep:
             continue
+        if meshes and info["mesh_name"] not in meshes:
+            continue
+        if ours:
+            r = override.get((info["mesh_name"], info["points"], info["noise"], info["level"]))
+            if r is None:
+                continue
+            info.update(cd=r["cd"], p2m=r["p2m"])
         rows.append((info, sweep[name]["configs"]))
     if not rows:
         sys.exit("no cell of %s is in %s" % (cells_dir, results))
@@ -47,9 +61,12 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--cells", required=True)
     ap.add_argument("--results", required=True)
+    ap.add_argument("--ours", help="validate --json lines whose CD and P2M replace the cells' own (another model or rule on the same clouds)")
+    ap.add_argument("--meshes", help="only these meshes (comma-separated names)")
     ap.add_argument("--per-shape", action="store_true")
     args = ap.parse_args()
-    rows = load(args.cells, args.results)
+    meshes = set(args.meshes.split(",")) if args.meshes else None
+    rows = load(args.cells, args.results, args.ours, meshes)
     groups = collections.OrderedDict()
     for info, configs in sorted(rows, key=lambda r: (r[0]["points"], r[0]["noise"], r[0]["level"], r[0]["mesh_name"])):
         groups.setdefault((info["points"], info["noise"], info["level"]), []).append((info, configs))

@@ -35,6 +35,11 @@ impl BackendKind {
     }
 }
 
+/// A patch whose points may move less than this (unit-sphere radii) in all
+/// is not run through the network: 1e-5 of the radius is below what any
+/// metric or file format here resolves at the clouds' scale.
+const STILL: f32 = 1e-5;
+
 /// The network as a patch denoiser.
 pub struct ModelDenoiser {
     pub model: HybridPf,
@@ -56,17 +61,34 @@ impl ModelDenoiser {
         iterations: usize,
         steps: &[PatchStep],
     ) -> Result<Vec<f32>, DenoiseError> {
-        let n = patches[0].len();
-        let flat: Vec<f32> = patches
-            .iter()
-            .flat_map(|p| p.iter().flat_map(|q| *q))
-            .collect();
-        let x = Tensor::<3>::from_data(TensorData::new(flat, [patches.len(), n, 3]), &self.device);
-        denoise_patches(&self.model, x, iterations, steps)
-            .into_data()
-            .try_to_vec::<f32>()
-            .map_err(|e| DenoiseError::Backend(format!("{e:?}")))
+        let x = patch_tensor(patches, &self.device);
+        tensor_values(denoise_patches(&self.model, x, iterations, steps))
     }
+}
+
+/// Equally sized patches as one [B, N, 3] tensor on `device`.
+pub fn patch_tensor(patches: &[Vec<[f32; 3]>], device: &Device) -> Tensor<3> {
+    let n = patches.first().map_or(0, |p| p.len());
+    let flat: Vec<f32> = patches
+        .iter()
+        .flat_map(|p| p.iter().flat_map(|q| *q))
+        .collect();
+    Tensor::<3>::from_data(TensorData::new(flat, [patches.len(), n, 3]), device)
+}
+
+/// A tensor's values, flat.
+pub fn tensor_values(x: Tensor<3>) -> Result<Vec<f32>, DenoiseError> {
+    x.into_data()
+        .try_to_vec::<f32>()
+        .map_err(|e| DenoiseError::Backend(format!("{e:?}")))
+}
+
+/// Flat xyz values as patches of `n` points.
+pub fn values_to_patches(values: &[f32], n: usize) -> Vec<Vec<[f32; 3]>> {
+    values
+        .chunks_exact(n * 3)
+        .map(|c| c.chunks_exact(3).map(|q| [q[0], q[1], q[2]]).collect())
+        .collect()
 }
 
 impl PatchDenoiser for ModelDenoiser {
@@ -96,6 +118,27 @@ impl PatchDenoiser for ModelDenoiser {
             // Too few points for a kNN graph: nothing to denoise against.
             return Ok(patches.to_vec());
         }
+        // Patches whose points may not move measurably (a clean region's
+        // bound) come back as they are, without running the network.
+        let moving: Vec<usize> = (0..patches.len())
+            .filter(|&p| steps[p].max_displacement > STILL)
+            .collect();
+        if moving.len() < patches.len() {
+            let mut out = patches.to_vec();
+            if !moving.is_empty() {
+                let subset: Vec<Vec<[f32; 3]>> =
+                    moving.iter().map(|&p| patches[p].clone()).collect();
+                let subset_steps: Vec<PatchStep> = moving.iter().map(|&p| steps[p]).collect();
+                for (p, moved) in
+                    moving
+                        .iter()
+                        .zip(self.denoise(&subset, iterations, &subset_steps)?)
+                {
+                    out[*p] = moved;
+                }
+            }
+            return Ok(out);
+        }
         let values = if self.device == Device::flex() && patches.len() >= 2 {
             // Two half batches at once on the CPU: each forward has stretches
             // on one thread (tensor copies, element-wise ops) that leave the
@@ -113,10 +156,7 @@ impl PatchDenoiser for ModelDenoiser {
         } else {
             self.run(patches, iterations, steps)?
         };
-        Ok(values
-            .chunks_exact(n * 3)
-            .map(|c| c.chunks_exact(3).map(|q| [q[0], q[1], q[2]]).collect())
-            .collect())
+        Ok(values_to_patches(&values, n))
     }
 }
 

@@ -46,9 +46,10 @@ pub enum StepRule {
     /// An explicit α and step count for every patch, with no bound.
     Fixed(StepSchedule),
     /// `alpha=auto`: each patch's noise level is estimated from its own
-    /// points, its α comes from the model's table (`None`: the paper's) at
-    /// that level, and its points move at most the table's bound in
-    /// multiples of that level; `iterations` overrides the table's count.
+    /// points; its points move at most the table's bound in multiples of
+    /// that level, and it is magnified by the table's `noise_scale` for it;
+    /// α comes from the model's table (`None`: the paper's) at the whole
+    /// cloud's level; `iterations` overrides the table's count.
     Auto {
         table: Option<ScheduleTable>,
         iterations: Option<usize>,
@@ -140,36 +141,29 @@ pub fn plan_steps(points: &[[f64; 3]], plan: &PatchPlan, rule: &StepRule) -> Pla
                 hybridpf_model::inference::PAPER_SCHEDULE.bound_sigmas,
                 |t| t.bound_sigmas,
             );
-            let mut count = 0;
+            // α is one for the cloud, at the whole cloud's level: α per
+            // patch from the table (or at the median patch's level) scored
+            // worse on clouds whose noise grows across them
+            // (models/README.md). The bound and the magnification follow
+            // each patch's own level.
+            let schedule = schedule_for(table.as_ref(), cloud_level, points.len(), *iterations);
+            let iterations = schedule.iterations;
             let steps = levels
                 .iter()
-                .map(|&level| {
-                    let schedule = schedule_for(table.as_ref(), level, points.len(), *iterations);
-                    count = schedule.iterations;
-                    PatchStep {
-                        alpha: schedule.alpha,
-                        max_displacement: bound.map_or(f32::INFINITY, |b| (b * level) as f32),
-                        scale: table
-                            .as_ref()
-                            .and_then(|t| t.noise_scale)
-                            .map_or(1.0, |n| n.factor(level) as f32),
-                    }
+                .map(|&level| PatchStep {
+                    alpha: schedule.alpha,
+                    max_displacement: bound.map_or(f32::INFINITY, |b| (b * level) as f32),
+                    scale: table
+                        .as_ref()
+                        .and_then(|t| t.noise_scale)
+                        .map_or(1.0, |n| n.factor(level) as f32),
                 })
                 .collect();
-            let iterations = if patches == 0 {
-                schedule_for(table.as_ref(), cloud_level, points.len(), *iterations).iterations
-            } else {
-                count
-            };
-            // The cloud's level as reported: the median patch's.
-            let mut sorted = levels.clone();
-            sorted.sort_by(f64::total_cmp);
-            let median = sorted.get(sorted.len() / 2).copied().unwrap_or(cloud_level);
             PlannedSteps {
                 iterations,
                 steps,
                 levels,
-                cloud_level: Some(median),
+                cloud_level: Some(cloud_level),
             }
         }
     }

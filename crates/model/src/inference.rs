@@ -347,6 +347,19 @@ mod tests {
     }
 
     #[test]
+    fn magnification_brings_quiet_patches_to_the_training_noise_within_its_range() {
+        let scale = NoiseScale {
+            sigma: 0.02,
+            min: 1.0,
+            max: 4.0,
+        };
+        assert_eq!(scale.factor(0.01), 2.0);
+        assert_eq!(scale.factor(0.001), 4.0);
+        assert_eq!(scale.factor(0.0), 4.0);
+        assert_eq!(scale.factor(0.05), 1.0);
+    }
+
+    #[test]
     fn a_model_table_interpolates_in_noise_and_cloud_size_and_holds_outside() {
         let table = ScheduleTable {
             iterations: 2,
@@ -438,7 +451,18 @@ mod tests {
             },
             ScheduleTable {
                 iterations: 2,
+                bound_sigmas: None,
+                noise_scale: Some(NoiseScale {
+                    sigma: 0.02,
+                    min: 2.0,
+                    max: 1.0,
+                }),
+                alpha: vec![good.clone()],
+            },
+            ScheduleTable {
+                iterations: 2,
                 bound_sigmas: Some(0.0),
+                noise_scale: None,
                 alpha: vec![good.clone()],
             },
         ] {

@@ -1,8 +1,10 @@
 //! Calibrates and checks the local noise estimator: on noisy samples of
 //! meshes (clean, 0.5–3 % Gaussian), the cloud's estimate and every patch's
 //! (the 1000 nearest points of ⌊1.5·N/1000⌋ farthest-point seeds, as the
-//! engine patches) over the true σ, uncalibrated, per quantile.
-//! `cargo run --release --workspace --features wgpu --example calibrate_noise_level -- [--quantile Q] MESH...`
+//! engine patches) over the true σ; for a clean cloud the level itself.
+//! With `--raw` (and optionally another `--quantile`) uncalibrated, to
+//! measure the calibration constant.
+//! `cargo run --release --workspace --features wgpu --example calibrate_noise_level -- [--raw] [--quantile Q] MESH...`
 
 use hybridpf_pointcloud::TriangleMesh;
 use hybridpf_pointcloud::fps::farthest_point_sampling;
@@ -13,11 +15,13 @@ use hybridpf_pointcloud::sampling::sample_blue_noise;
 
 fn main() {
     let mut args: Vec<String> = std::env::args().skip(1).collect();
-    let mut quantile = 0.25;
+    let mut quantile = None;
     if let Some(at) = args.iter().position(|a| a == "--quantile") {
-        quantile = args[at + 1].parse().expect("quantile");
+        quantile = Some(args[at + 1].parse::<f64>().expect("quantile"));
         args.drain(at..at + 2);
     }
+    let raw = args.iter().any(|a| a == "--raw");
+    args.retain(|a| a != "--raw");
     println!("mesh points sigma cloud patch_min patch_median patch_max seconds");
     for path in args {
         let mesh = TriangleMesh::load(&path).expect("mesh");
@@ -37,7 +41,16 @@ fn main() {
             for sigma in [0.0, 0.005, 0.01, 0.02, 0.03] {
                 let noisy = add_noise(&clean, NoiseKind::Gaussian, sigma, 2);
                 let started = std::time::Instant::now();
-                let field = NoiseField::estimate_calibrated(&noisy, quantile, 1.0).unwrap();
+                let field = if raw || quantile.is_some() {
+                    NoiseField::estimate_calibrated(
+                        &noisy,
+                        quantile.unwrap_or(hybridpf_pointcloud::noise_level::QUANTILE),
+                        1.0,
+                    )
+                } else {
+                    NoiseField::estimate(&noisy)
+                }
+                .unwrap();
                 let mut levels: Vec<f64> = patches
                     .iter()
                     .map(|p| field.level_of(p.iter().copied()))

@@ -57,9 +57,9 @@ const STEPS: usize = 5;
 /// E[z² | z among the central half of N(0, 1)]: 1 − 2·z₀φ(z₀)/0.5, z₀ = Φ⁻¹(0.75).
 const TRIMMED_VARIANCE: f64 = 0.1426;
 /// Calibration: σ ≈ CALIBRATION · (the region's residual level).
-const CALIBRATION: f64 = 1.0;
+const CALIBRATION: f64 = 1.32;
 /// Which quantile of the samples' residual levels a region takes.
-const QUANTILE: f64 = 0.25;
+pub const QUANTILE: f64 = 0.25;
 
 /// Residual level (√ of the trimmed residual variance over the trimming
 /// factor; not yet calibrated) and reach (distance to the farthest

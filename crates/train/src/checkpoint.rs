@@ -58,6 +58,9 @@ pub struct RunConfig {
     /// Where the LongModule was warm-started from, if anywhere.
     pub init_long: Option<String>,
     pub seed: u64,
+    /// The training patches' noise (runs from before the option: σ_H).
+    #[serde(default)]
+    pub noise: crate::data::NoiseLevels,
     pub train_meshes: Vec<String>,
     pub validation_meshes: Vec<String>,
     /// A distillation's teacher (`--teacher`): E_L's first two layers and
@@ -303,6 +306,7 @@ mod tests {
             init_long: None,
             distill: None,
             seed: 1,
+            noise: Default::default(),
             train_meshes: vec![],
             validation_meshes: vec![],
             lr_changes: vec![],

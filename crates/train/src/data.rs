@@ -44,6 +44,35 @@ pub const VALIDATION_MESHES: [&str; 13] = [
 /// Noise scale of the training pairs, in unit-sphere radii (σ_H).
 pub const SIGMA_H: f32 = 0.02;
 
+/// The noise level of each training patch.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NoiseLevels {
+    /// One σ for every patch (the paper's σ_H = 2 %).
+    Fixed(f32),
+    /// σ drawn per patch, log-uniform in [min, max]: a network trained at
+    /// one σ treats every cloud as that noisy (it pulls the two sides of
+    /// thin parts together at 0.5 %, where 2 % noise would hide them).
+    LogUniform { min: f32, max: f32 },
+}
+
+impl Default for NoiseLevels {
+    fn default() -> Self {
+        NoiseLevels::Fixed(SIGMA_H)
+    }
+}
+
+impl NoiseLevels {
+    fn draw(&self, rng: &mut ChaCha8Rng) -> f32 {
+        match *self {
+            NoiseLevels::Fixed(sigma) => sigma,
+            NoiseLevels::LogUniform { min, max } => {
+                (min.ln() + rng.random::<f32>() * (max.ln() - min.ln())).exp()
+            }
+        }
+    }
+}
+
 /// Seed of the cached blue-noise samples (fixed, so every session sees the same data).
 const SAMPLE_SEED: u64 = 0x5eed_c10d;
 
@@ -196,6 +225,7 @@ pub fn draw_batch(
     shapes: &[TrainingShape],
     patches: usize,
     patch_size: usize,
+    noise: NoiseLevels,
     seed: u64,
     index: u64,
 ) -> Batch {
@@ -204,7 +234,7 @@ pub fn draw_batch(
         .map(|p| {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
             rng.set_stream(index.wrapping_mul(1 << 16).wrapping_add(p as u64));
-            draw_patch(shapes, patch_size, &mut rng)
+            draw_patch(shapes, patch_size, noise, &mut rng)
         })
         .collect();
     let mut batch = Batch {
@@ -223,16 +253,22 @@ pub fn draw_batch(
 }
 
 /// One sample (spec §3.2): a random shape and resolution, Gaussian noise
-/// σ_H on every point, the patch_size nearest noisy points of a random noisy
+/// of the patch's σ (σ_H, or drawn from `noise`) on every point, the patch_size nearest noisy points of a random noisy
 /// seed, t ~ U(0, 1), centring on the seed's interpolated position, then a
 /// random scale in [0.8, 1.2] and a random rotation about x, y and z.
 /// Scaling and rotating after selecting is the same as before (kNN and the
 /// centring commute with similarities) and only touches the patch.
-fn draw_patch(shapes: &[TrainingShape], patch_size: usize, rng: &mut ChaCha8Rng) -> [Vec<f32>; 3] {
+fn draw_patch(
+    shapes: &[TrainingShape],
+    patch_size: usize,
+    noise: NoiseLevels,
+    rng: &mut ChaCha8Rng,
+) -> [Vec<f32>; 3] {
     let shape = &shapes[rng.random_range(0..shapes.len())];
     let clean = &shape.clouds[rng.random_range(0..shape.clouds.len())];
     let n = clean.len();
     let k = patch_size.min(n);
+    let sigma = noise.draw(rng);
     let noisy: Vec<[f32; 3]> = clean
         .iter()
         .map(|p| {
@@ -241,7 +277,7 @@ fn draw_patch(shapes: &[TrainingShape], patch_size: usize, rng: &mut ChaCha8Rng)
                 rng.sample(StandardNormal),
                 rng.sample(StandardNormal),
             ];
-            [0, 1, 2].map(|a| p[a] + SIGMA_H * e[a])
+            [0, 1, 2].map(|a| p[a] + sigma * e[a])
         })
         .collect();
     let seed = rng.random_range(0..n);
@@ -334,16 +370,17 @@ mod tests {
     #[test]
     fn batches_are_reproducible_and_differ_by_index() {
         let shapes = vec![grid_shape()];
-        let a = draw_batch(&shapes, 3, 100, 1, 5);
-        assert_eq!(a, draw_batch(&shapes, 3, 100, 1, 5));
-        assert_ne!(a, draw_batch(&shapes, 3, 100, 1, 6));
+        let fixed = NoiseLevels::default();
+        let a = draw_batch(&shapes, 3, 100, fixed, 1, 5);
+        assert_eq!(a, draw_batch(&shapes, 3, 100, fixed, 1, 5));
+        assert_ne!(a, draw_batch(&shapes, 3, 100, fixed, 1, 6));
         assert_eq!(a.noisy.len(), 3 * 100 * 3);
     }
 
     #[test]
     fn pairs_share_indices_and_x_t_lies_between() {
         let shapes = vec![grid_shape()];
-        let b = draw_batch(&shapes, 4, 200, 9, 0);
+        let b = draw_batch(&shapes, 4, 200, NoiseLevels::default(), 9, 0);
         for p in 0..4 {
             let r = p * 600..(p + 1) * 600;
             let (x0, x1, xt) = (&b.noisy[r.clone()], &b.clean[r.clone()], &b.interpolated[r]);
@@ -387,6 +424,39 @@ mod tests {
     }
 
     #[test]
+    fn a_noise_range_draws_one_level_per_patch_within_it() {
+        let shapes = vec![grid_shape()];
+        let noise = NoiseLevels::LogUniform {
+            min: 0.005,
+            max: 0.03,
+        };
+        let b = draw_batch(&shapes, 64, 200, noise, 3, 0);
+        // Per patch, the per-coordinate offset's RMS over the scale (≤ 1.2)
+        // and rotation (RMS-preserving over all coordinates) is its σ.
+        let levels: Vec<f32> = (0..64)
+            .map(|p| {
+                let r = p * 600..(p + 1) * 600;
+                let ms: f32 = b.noisy[r.clone()]
+                    .iter()
+                    .zip(&b.clean[r])
+                    .map(|(a, c)| (a - c).powi(2))
+                    .sum::<f32>()
+                    / 600.0;
+                ms.sqrt()
+            })
+            .collect();
+        let lo = levels.iter().copied().fold(f32::INFINITY, f32::min);
+        let hi = levels.iter().copied().fold(0.0, f32::max);
+        assert!(lo > 0.005 * 0.8 * 0.8 && hi < 0.03 * 1.2 * 1.2, "{lo} {hi}");
+        // Spread over the range, not one level.
+        assert!(hi > 3.0 * lo, "{lo} {hi}");
+        assert_eq!(
+            serde_json::from_str::<NoiseLevels>(&serde_json::to_string(&noise).unwrap()).unwrap(),
+            noise
+        );
+    }
+
+    #[test]
     fn the_validation_meshes_exist_and_are_held_aside() {
         let folder =
             Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/train-meshes");
@@ -397,6 +467,8 @@ mod tests {
                 .iter()
                 .all(|m| !VALIDATION_MESHES.contains(&m.name.as_str()))
         );
-        assert!(train.len() >= 30);
+        // 42 meshes: 29 to train on, 13 held aside.
+        assert_eq!(train.len() + val.len(), 42);
+        assert_eq!(train.len(), 29);
     }
 }

@@ -121,6 +121,7 @@ impl ValidationArgs {
             per_cloud: false,
             graded: None,
             dump: None,
+            velocity_reference: false,
         }
     }
 }
@@ -176,11 +177,16 @@ struct ValidateArgs {
     noise_scale: Option<Vec<f64>>,
     /// Also a cell whose noise grows along x from the first level to the
     /// second, e.g. `0.005,0.03`.
-    #[arg(long, value_delimiter = ',', num_args = 2)]
+    #[arg(long, value_delimiter = ',')]
     graded: Option<Vec<f64>>,
     /// Write every cell's clean, noisy and filtered cloud and its result here.
     #[arg(long)]
     dump: Option<PathBuf>,
+    /// Validate StraightPCF's published VelocityModule (this `vm.safetensors`)
+    /// run as its own test script runs it, instead of `--model`'s network
+    /// (whose record must still be given; only its schedule is unused).
+    #[arg(long)]
+    reference_vm: Option<PathBuf>,
     /// Also print a row per mesh and cell, and the cells made worse than their input.
     #[arg(long)]
     per_shape: bool,
@@ -188,8 +194,17 @@ struct ValidateArgs {
 
 fn run_validate(args: ValidateArgs) -> Result<(), String> {
     let device = args.backend.device()?;
-    let (model, meta) =
+    let (mut model, meta) =
         hybridpf_model::weights::load(&args.model, &device).map_err(|e| e.to_string())?;
+    if let Some(vm) = &args.reference_vm {
+        let bytes = std::fs::read(vm).map_err(|e| format!("{}: {e}", vm.display()))?;
+        model = hybridpf_model::import::import_straightpcf_long_module(
+            hybridpf_model::HybridPfConfig::paper().init(&device),
+            &bytes,
+            &device,
+        )
+        .map_err(|e| format!("{}: {e}", vm.display()))?;
+    }
     let (training, mut held_out) =
         data::split_meshes(&args.data.meshes).map_err(|e| e.to_string())?;
     if !args.names.is_empty() {
@@ -215,8 +230,13 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
     plan.alpha = args.alpha;
     plan.schedule = meta.schedule.clone();
     plan.per_cloud = args.per_cloud;
+    plan.velocity_reference = args.reference_vm.is_some();
     plan.dump = args.dump.clone();
-    plan.graded = args.graded.as_ref().map(|g| (g[0], g[1]));
+    plan.graded = match args.graded.as_deref() {
+        None => None,
+        Some(&[from, to]) if from >= 0.0 && to >= 0.0 => Some((from, to)),
+        Some(_) => return Err("--graded takes two levels ≥ 0, e.g. 0.005,0.03".into()),
+    };
     if let Some(n) = &args.noise_scale {
         let mut table = plan
             .schedule

@@ -95,6 +95,10 @@ pub struct TrainArgs {
     /// Seed of initialisation and the data stream.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
+    /// Draw each training patch's noise level log-uniformly from MIN to MAX
+    /// (e.g. `0.005,0.03`) instead of σ_H = 0.02.
+    #[arg(long, value_delimiter = ',')]
+    pub noise_range: Option<Vec<f32>>,
     /// Total steps of the run (all sessions).
     #[arg(long, default_value_t = 600_000)]
     pub steps: u64,
@@ -257,6 +261,7 @@ fn spawn_producer(
     shapes: Arc<Vec<TrainingShape>>,
     batch: usize,
     patch_size: usize,
+    noise: data::NoiseLevels,
     seed: u64,
     first: u64,
 ) -> std::sync::mpsc::Receiver<(Batch, Duration)> {
@@ -264,7 +269,7 @@ fn spawn_producer(
     std::thread::spawn(move || {
         for index in first.. {
             let started = Instant::now();
-            let b = data::draw_batch(&shapes, batch, patch_size, seed, index);
+            let b = data::draw_batch(&shapes, batch, patch_size, noise, seed, index);
             if tx.send((b, started.elapsed())).is_err() {
                 break;
             }
@@ -352,6 +357,13 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 weight: args.distill_weight,
             }),
             seed: args.seed,
+            noise: match args.noise_range.as_deref() {
+                None => data::NoiseLevels::default(),
+                Some(&[min, max]) if min > 0.0 && max >= min => {
+                    data::NoiseLevels::LogUniform { min, max }
+                }
+                Some(_) => return Err("--noise-range takes MIN,MAX with 0 < MIN ≤ MAX".into()),
+            },
             train_meshes: train_meshes.iter().map(|m| m.name.clone()).collect(),
             validation_meshes: held_out.iter().map(|m| m.name.clone()).collect(),
             lr_changes: Vec::new(),
@@ -366,13 +378,19 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         ModelMeta::new(
             config.model.clone(),
             format!(
-                "hybridpf-train run '{}': {} steps of batch {} ({:?} loss, λ = {}, {}), LongModule {}{}",
+                "hybridpf-train run '{}': {} steps of batch {} ({:?} loss, λ = {}, {}, {}), LongModule {}{}",
                 args.run.file_name().unwrap_or_default().to_string_lossy(),
                 state.step,
                 config.batch,
                 config.loss,
                 config.lambda,
                 config.lr_description(),
+                match config.noise {
+                    data::NoiseLevels::Fixed(s) => format!("noise σ = {s}"),
+                    data::NoiseLevels::LogUniform { min, max } => {
+                        format!("noise σ log-uniform in [{min}, {max}] per patch")
+                    }
+                },
                 match &config.distill {
                     Some(d) => format!(
                         "distilled from {} (first two E_L layers and D_L frozen; {}; μ = {})",
@@ -418,6 +436,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         shapes,
         config.batch,
         config.patch_size,
+        config.noise,
         config.seed,
         state.step,
     );
@@ -632,7 +651,14 @@ pub fn measure(args: MeasureArgs) -> Result<(), String> {
         let mut rows: Vec<(f64, StepStats, f64)> = Vec::new();
         for step in 0..=args.steps {
             let started = Instant::now();
-            let batch = data::draw_batch(&shapes, args.batch, 1000, 1, step);
+            let batch = data::draw_batch(
+                &shapes,
+                args.batch,
+                1000,
+                data::NoiseLevels::default(),
+                1,
+                step,
+            );
             let data_ms = started.elapsed().as_secs_f64() * 1e3;
             let started = Instant::now();
             let (next, stats) = train_step(

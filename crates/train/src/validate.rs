@@ -6,8 +6,12 @@ use std::path::Path;
 use std::time::Instant;
 
 use burn::prelude::*;
-use hybridpf_engine::{ModelDenoiser, PatchConfig, StepRule, filter_positions};
-use hybridpf_model::{HybridPf, ScheduleTable, StepSchedule};
+use hybridpf_engine::executor::{patch_tensor, tensor_values, values_to_patches};
+use hybridpf_engine::{
+    DenoiseError, ModelDenoiser, PatchConfig, PatchDenoiser, StepRule, filter_positions,
+};
+use hybridpf_model::inference::integrate_velocity;
+use hybridpf_model::{HybridPf, PatchStep, ScheduleTable, StepSchedule};
 use hybridpf_pointcloud::metrics::{chamfer_distance, point_to_mesh};
 use hybridpf_pointcloud::noise::{NoiseKind, add_noise, add_noise_varying};
 use hybridpf_pointcloud::ply::write_ply;
@@ -58,21 +62,34 @@ pub struct ValidationPlan {
     /// Write each cell's clean and noisy clouds here (for the classical
     /// references in `tools/classical`).
     pub dump: Option<std::path::PathBuf>,
+    /// Run the model's LongModule alone as StraightPCF's VelocityModule test
+    /// runs it (its patching: seed_k = 6; 4 Euler steps of ¼; one pass)
+    /// instead of the model: the published learned reference.
+    pub velocity_reference: bool,
 }
 
-/// The noise of one cell.
-#[derive(Clone, Copy, Debug)]
-enum CellNoise {
-    Uniform(f64),
-    Graded(f64, f64),
+/// The LongModule alone as StraightPCF's VelocityModule: 4 Euler steps of
+/// ¼ along D_L(E_L(x)); the steps asked for are ignored.
+struct VelocityDenoiser {
+    model: HybridPf,
+    device: Device,
 }
 
-pub fn noise_name(kind: NoiseKind) -> &'static str {
-    match kind {
-        NoiseKind::Gaussian => "gaussian",
-        NoiseKind::NonIsotropic => "nonisotropic",
-        NoiseKind::Uniform => "uniform",
-        NoiseKind::Laplace => "laplace",
+impl PatchDenoiser for VelocityDenoiser {
+    fn denoise(
+        &mut self,
+        patches: &[Vec<[f32; 3]>],
+        _iterations: usize,
+        _steps: &[PatchStep],
+    ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
+        let Some(first) = patches.first() else {
+            return Ok(Vec::new());
+        };
+        let x = patch_tensor(patches, &self.device);
+        let out = integrate_velocity(&self.model, x, 4, 0.25)
+            .pop()
+            .expect("the start is always there");
+        Ok(values_to_patches(&tensor_values(out)?, first.len()))
     }
 }
 
@@ -86,7 +103,19 @@ pub fn validate(
     plan: &ValidationPlan,
     report: &mut dyn FnMut(&ValidationResult),
 ) -> Result<Vec<ValidationResult>, DataError> {
-    let mut denoiser = ModelDenoiser::new(model.clone(), device.clone());
+    let mut denoiser: Box<dyn PatchDenoiser> = if plan.velocity_reference {
+        Box::new(VelocityDenoiser {
+            model: model.clone().to_device(device),
+            device: device.clone(),
+        })
+    } else {
+        Box::new(ModelDenoiser::new(model.clone(), device.clone()))
+    };
+    let patch = if plan.velocity_reference {
+        PatchConfig::reference()
+    } else {
+        plan.patch
+    };
     let mut results = Vec::new();
     for file in meshes {
         let mesh = load_mesh(file)?;
@@ -141,8 +170,8 @@ pub fn validate(
                 };
                 let (filtered, planned) = filter_positions(
                     &noisy,
-                    &plan.patch,
-                    &mut denoiser,
+                    &patch,
+                    denoiser.as_mut(),
                     &rule,
                     plan.batch,
                     &mut |_, _| {},
@@ -179,7 +208,7 @@ pub fn validate(
 }
 
 /// Writes a cell's clean, noisy and filtered clouds (binary PLY) and its
-/// result as `NAME.clean.ply`, `NAME.noisy.ply`, `NAME.ours.ply`,
+/// result as `NAME.clean.ply`, `NAME.noisy.ply`, `NAME.filtered.ply`,
 /// `NAME.json` (the result, with `mesh` the mesh's path and `mesh_name`
 /// its name), NAME = mesh_points_noise_level.
 fn dump_cell(
@@ -202,7 +231,7 @@ fn dump_cell(
         message: e.to_string(),
     };
     std::fs::create_dir_all(dir).map_err(fail)?;
-    for (suffix, points) in [("clean", clean), ("noisy", noisy), ("ours", filtered)] {
+    for (suffix, points) in [("clean", clean), ("noisy", noisy), ("filtered", filtered)] {
         let cloud = PointCloud::from_positions(points.to_vec());
         std::fs::write(
             dir.join(format!("{name}.{suffix}.ply")),
