@@ -93,6 +93,22 @@ impl PatchDenoiser for VelocityDenoiser {
     }
 }
 
+/// The noise of one cell.
+#[derive(Clone, Copy, Debug)]
+enum CellNoise {
+    Uniform(f64),
+    Graded(f64, f64),
+}
+
+pub fn noise_name(kind: NoiseKind) -> &'static str {
+    match kind {
+        NoiseKind::Gaussian => "gaussian",
+        NoiseKind::NonIsotropic => "nonisotropic",
+        NoiseKind::Uniform => "uniform",
+        NoiseKind::Laplace => "laplace",
+    }
+}
+
 /// Filters a noisy sample of every mesh at every resolution and level,
 /// exactly as `hybridpf filter` does with alpha=auto.
 pub fn validate(
