@@ -150,13 +150,17 @@ pub fn plan_steps(points: &[[f64; 3]], plan: &PatchPlan, rule: &StepRule) -> Pla
             let iterations = schedule.iterations;
             let steps = levels
                 .iter()
-                .map(|&level| PatchStep {
-                    alpha: schedule.alpha,
-                    max_displacement: bound.map_or(f32::INFINITY, |b| (b * level) as f32),
-                    scale: table
-                        .as_ref()
-                        .and_then(|t| t.noise_scale)
-                        .map_or(1.0, |n| n.factor(level) as f32),
+                .map(|&level| match field {
+                    // Too few points to estimate anything: no bound, as is.
+                    None => PatchStep::unbounded(schedule.alpha),
+                    Some(_) => PatchStep {
+                        alpha: schedule.alpha,
+                        max_displacement: bound.map_or(f32::INFINITY, |b| (b * level) as f32),
+                        scale: table
+                            .as_ref()
+                            .and_then(|t| t.noise_scale)
+                            .map_or(1.0, |n| n.factor(level) as f32),
+                    },
                 })
                 .collect();
             PlannedSteps {
@@ -272,6 +276,53 @@ mod tests {
                 "{i}: {p:?} vs {want:?}"
             );
         }
+    }
+
+    #[test]
+    fn auto_steps_bound_each_patch_by_its_level_and_leave_tiny_clouds_unbounded() {
+        let table = hybridpf_model::inference::PAPER_SCHEDULE.clone();
+        let rule = StepRule::Auto {
+            table: Some(table.clone()),
+            iterations: None,
+        };
+        let config = PatchConfig {
+            patch_size: 100,
+            coverage: 2.0,
+        };
+        // A flat grid with noise growing along x: every patch bounded by
+        // the table's multiple of its own level, and the noisy end more.
+        let mut rng = 12345u64;
+        let mut noise = || {
+            rng = rng
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((rng >> 11) as f64 / (1u64 << 53) as f64) - 0.5
+        };
+        let pts: Vec<[f64; 3]> = (0..4000)
+            .map(|i| {
+                let (x, y) = ((i % 80) as f64 / 40.0 - 1.0, (i / 80) as f64 / 40.0 - 0.6);
+                [x, y, 0.02 * (x + 1.0) * noise()]
+            })
+            .collect();
+        let plan = PatchPlan::new(&pts, &config);
+        let planned = plan_steps(&pts, &plan, &rule);
+        assert_eq!(planned.steps.len(), plan.patches.len());
+        let bound = table.bound_sigmas.unwrap();
+        for (step, level) in planned.steps.iter().zip(&planned.levels) {
+            assert!((step.max_displacement as f64 - bound * level).abs() < 1e-6);
+        }
+        let (lo, hi) = planned.level_range();
+        assert!(hi > 3.0 * lo, "{lo} {hi}");
+        // Too few points for an estimate: the network runs unbounded.
+        let tiny = &pts[..100];
+        let plan = PatchPlan::new(tiny, &config);
+        let planned = plan_steps(tiny, &plan, &rule);
+        assert!(
+            planned
+                .steps
+                .iter()
+                .all(|s| s.max_displacement.is_infinite())
+        );
     }
 
     #[test]
