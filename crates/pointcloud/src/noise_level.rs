@@ -13,7 +13,8 @@
 //! an edge, a corner or both sides of a thin wall or wing, the fit keeps to
 //! the sheet the sample is on instead of reading the other sheet as noise
 //! (a clean airliner whose wings are thinner than the point spacing read as
-//! 1.1 % noise with an ordinary fit, 0.00 % with this one); on one noisy
+//! 1.1 % noise with a 60 % trim started from the nearer half's fit, 0.00 %
+//! with this one); on one noisy
 //! sheet the steps walk back to its middle. The trimmed residual variance,
 //! divided by what trimming leaves of a unit Gaussian's, estimates σ² along
 //! the normal.
