@@ -39,6 +39,8 @@ enum Command {
     Noise(commands::noise::NoiseArgs),
     /// Describe the embedded (or a given) model and the presets.
     Info(commands::info::InfoArgs),
+    /// Probe a running service's /readyz (exit 0 on 200), e.g. as a container HEALTHCHECK.
+    Health(commands::health::HealthArgs),
 }
 
 fn main() -> ExitCode {
@@ -50,6 +52,7 @@ fn main() -> ExitCode {
         Command::Sample(args) => commands::sample::run(args),
         Command::Noise(args) => commands::noise::run(args),
         Command::Info(args) => commands::info::run(args),
+        Command::Health(args) => commands::health::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

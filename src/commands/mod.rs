@@ -1,5 +1,6 @@
 pub mod eval;
 pub mod filter;
+pub mod health;
 pub mod info;
 pub mod noise;
 pub mod sample;
