@@ -1,0 +1,104 @@
+apiVersion: apps/v1
+kind: Deployment
+metadata:
+  name: hybridpf
+spec:
+  replicas: 2
+  revisionHistoryLimit: 3
+  strategy:
+    type: RollingUpdate
+    rollingUpdate:
+      maxUnavailable: 0
+      maxSurge: 1
+  selector:
+    matchLabels: {}
+  template:
+    metadata:
+      annotations:
+        prometheus.io/scrape: "true"
+        prometheus.io/port: "8080"
+        prometheus.io/path: /metrics
+    spec:
+      # Longer than HYBRIDPF_DRAIN_TIMEOUT_S (30) + the preStop delay (5):
+      # accepted requests finish before the kubelet sends SIGKILL.
+      terminationGracePeriodSeconds: 45
+      automountServiceAccountToken: false
+      enableServiceLinks: false
+      securityContext:
+        runAsNonRoot: true
+        runAsUser: 10001
+        runAsGroup: 10001
+        fsGroup: 10001
+        seccompProfile:
+          type: RuntimeDefault
+      containers:
+        - name: hybridpf
+          image: hybridpf:cpu
+          imagePullPolicy: IfNotPresent
+          args: ["serve"]
+          envFrom:
+            - configMapRef:
+                name: hybridpf-config
+          env:
+            - name: HYBRIDPF_HTTP
+              value: 0.0.0.0:8080
+            - name: HYBRIDPF_GRPC
+              value: 0.0.0.0:50051
+          ports:
+            - name: http
+              containerPort: 8080
+              protocol: TCP
+            - name: grpc
+              containerPort: 50051
+              protocol: TCP
+          # The service reports ready after one warm-up patch went through the
+          # executor (a few seconds); startup allows a minute.
+          startupProbe:
+            httpGet:
+              path: /readyz
+              port: http
+            periodSeconds: 2
+            failureThreshold: 30
+          # gRPC health of the Denoiser service: NOT_SERVING from the moment
+          # SIGTERM starts the drain (the HTTP /readyz says the same).
+          readinessProbe:
+            grpc:
+              port: 50051
+              service: hybridpf.v1.Denoiser
+            periodSeconds: 5
+            failureThreshold: 2
+          livenessProbe:
+            httpGet:
+              path: /healthz
+              port: http
+            periodSeconds: 10
+            timeoutSeconds: 3
+            failureThreshold: 3
+          lifecycle:
+            # Endpoints controllers and load balancers take a few seconds to
+            # drop a terminating pod; keep serving meanwhile, then SIGTERM drains.
+            preStop:
+              sleep:
+                seconds: 5
+          # Measured (README, "Sizing a replica"): 70 MiB idle; a 50K-point
+          # request peaks near 300 MiB more on its own. Requests: 2 cores (one
+          # executor, one rayon thread per core) and the memory of the queue
+          # this config admits; the limit leaves room for one largest cloud.
+          resources:
+            requests:
+              cpu: "2"
+              memory: 1536Mi
+            limits:
+              memory: 3Gi
+          securityContext:
+            allowPrivilegeEscalation: false
+            readOnlyRootFilesystem: true
+            capabilities:
+              drop: ["ALL"]
+          volumeMounts:
+            - name: tmp
+              mountPath: /tmp
+      volumes:
+        - name: tmp
+          emptyDir:
+            sizeLimit: 64Mi
