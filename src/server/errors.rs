@@ -13,8 +13,10 @@ pub enum ServiceError {
     TooLarge(String),
     #[error("{0}")]
     UnsupportedFormat(String),
-    #[error("{0}")]
-    QueueFull(String),
+    /// Refused for load; `retry_after_s` is when the admitted work will have
+    /// drained enough (HTTP Retry-After, gRPC `retry-after` metadata).
+    #[error("{message}")]
+    QueueFull { message: String, retry_after_s: u64 },
     #[error("{0}")]
     Unavailable(String),
     #[error("{0}")]
@@ -39,7 +41,7 @@ impl ServiceError {
             ServiceError::UnsupportedFormat(_) => {
                 (415, Code::InvalidArgument, "unsupported_format")
             }
-            ServiceError::QueueFull(_) => (429, Code::ResourceExhausted, "queue_full"),
+            ServiceError::QueueFull { .. } => (429, Code::ResourceExhausted, "queue_full"),
             ServiceError::Unavailable(_) => (503, Code::Unavailable, "unavailable"),
             ServiceError::DeadlineExceeded(_) => (504, Code::DeadlineExceeded, "deadline_exceeded"),
             ServiceError::Internal(_) => (500, Code::Internal, "internal"),
@@ -48,6 +50,14 @@ impl ServiceError {
             http,
             grpc,
             error_type,
+        }
+    }
+
+    /// Seconds after which a refused request may be retried.
+    pub fn retry_after_s(&self) -> Option<u64> {
+        match self {
+            ServiceError::QueueFull { retry_after_s, .. } => Some(*retry_after_s),
+            _ => None,
         }
     }
 
@@ -60,7 +70,11 @@ impl ServiceError {
 impl From<EngineError> for ServiceError {
     fn from(e: EngineError) -> Self {
         match e {
-            EngineError::QueueFull { .. } => ServiceError::QueueFull(e.to_string()),
+            EngineError::QueueFull { retry_after_s, .. }
+            | EngineError::Busy { retry_after_s, .. } => ServiceError::QueueFull {
+                message: e.to_string(),
+                retry_after_s,
+            },
             EngineError::TooLarge { .. } => ServiceError::TooLarge(e.to_string()),
             EngineError::DeadlineExceeded => ServiceError::DeadlineExceeded(e.to_string()),
             EngineError::ShuttingDown => ServiceError::Unavailable(e.to_string()),

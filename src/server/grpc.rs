@@ -31,7 +31,14 @@ pub const MAX_BYTES_PER_POINT: u64 = 1024;
 
 impl From<ServiceError> for Status {
     fn from(e: ServiceError) -> Self {
-        Status::new(e.mapping().grpc, e.public_message())
+        let mut status = Status::new(e.mapping().grpc, e.public_message());
+        if let Some(seconds) = e.retry_after_s() {
+            // As HTTP's Retry-After, and gRPC's own retry pushback.
+            let meta = status.metadata_mut();
+            meta.insert("retry-after", seconds.into());
+            meta.insert("grpc-retry-pushback-ms", (seconds * 1000).into());
+        }
+        status
     }
 }
 

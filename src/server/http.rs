@@ -36,9 +36,9 @@ fn error_response(err: &ServiceError, request_id: &str) -> Response {
         axum::Json(body),
     )
         .into_response();
-    if m.http == 429 {
+    if let Some(seconds) = err.retry_after_s() {
         resp.headers_mut()
-            .insert(header::RETRY_AFTER, HeaderValue::from_static("1"));
+            .insert(header::RETRY_AFTER, HeaderValue::from(seconds));
     }
     if let Ok(v) = HeaderValue::from_str(request_id) {
         resp.headers_mut().insert("x-request-id", v);

@@ -46,6 +46,11 @@ pub struct ServeArgs {
     /// Patches admitted at once over all requests; beyond it requests get 429 / RESOURCE_EXHAUSTED.
     #[arg(long, env = "HYBRIDPF_QUEUE_CAPACITY_PATCHES", default_value_t = 4096)]
     pub queue_capacity_patches: usize,
+    /// Longest predicted queue wait a request is admitted with, seconds
+    /// (the request timeout bounds it too); beyond it requests get 429 /
+    /// RESOURCE_EXHAUSTED at once, with Retry-After from the prediction. 0: the timeout alone.
+    #[arg(long, env = "HYBRIDPF_MAX_QUEUE_TIME_S", default_value_t = 120.0)]
+    pub max_queue_time_s: f64,
     /// Points per patch.
     #[arg(long, env = "HYBRIDPF_PATCH_SIZE", default_value_t = 1000)]
     pub patch_size: usize,
@@ -103,9 +108,10 @@ async fn serve(args: ServeArgs) -> Result<(), CliError> {
     if args.patch_size == 0
         || !(args.coverage.is_finite() && args.coverage > 0.0)
         || args.max_batch_patches == 0
+        || !(args.max_queue_time_s >= 0.0)
     {
         return Err(CliError::Usage(
-            "--patch-size, --coverage and --max-batch-patches must be positive".into(),
+            "--patch-size, --coverage and --max-batch-patches must be positive, --max-queue-time-s 0 or more".into(),
         ));
     }
     info!(config = %serde_json::to_string(&args).unwrap_or_default(), backend = args.backend.as_str(), "hybridpf serve");
@@ -118,6 +124,8 @@ async fn serve(args: ServeArgs) -> Result<(), CliError> {
         max_batch_patches: args.max_batch_patches,
         max_wait: Duration::from_millis(args.max_wait_ms),
         capacity_patches: args.queue_capacity_patches,
+        max_queue_time: (args.max_queue_time_s > 0.0)
+            .then(|| Duration::from_secs_f64(args.max_queue_time_s.min(1e9))),
         patch: PatchConfig {
             patch_size: args.patch_size,
             coverage: args.coverage,

@@ -1,6 +1,7 @@
 //! The protocol-free engine: patching a cloud, running patches through a
 //! denoiser, stitching the results back. Knows neither files nor sockets.
 
+pub mod admission;
 pub mod executor;
 pub mod metrics;
 pub mod patching;

@@ -64,6 +64,18 @@ pub enum StepRule {
 }
 
 impl StepRule {
+    /// The step count every patch will take, known before the cloud is
+    /// planned: the explicit count, else the table's (the paper's without one).
+    pub fn iterations_before_planning(&self) -> usize {
+        match self {
+            StepRule::Fixed(s) => s.iterations,
+            // The count does not depend on the level or the size.
+            StepRule::Auto { table, iterations } | StepRule::AutoCloud { table, iterations } => {
+                schedule_for(table.as_ref(), 0.0, 1, *iterations).iterations
+            }
+        }
+    }
+
     /// The step count, where it is known before the cloud is seen.
     pub fn explicit_iterations(&self) -> Option<usize> {
         match self {

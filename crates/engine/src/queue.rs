@@ -13,6 +13,7 @@ use hybridpf_model::PatchStep;
 use thiserror::Error;
 use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc, oneshot};
 
+use crate::admission::{WorkLedger, estimated_patches};
 use crate::metrics::EngineMetrics;
 use crate::patching::{PatchConfig, PatchPlan};
 use crate::pipeline::{PatchDenoiser, StepRule, plan_steps};
@@ -25,19 +26,34 @@ pub struct QueueConfig {
     pub max_wait: Duration,
     /// Patches admitted at once, queued or running, over all requests.
     pub capacity_patches: usize,
+    /// Longest predicted wait a request is admitted with (its own deadline
+    /// bounds it too); `None`: the deadline alone.
+    pub max_queue_time: Option<Duration>,
     pub patch: PatchConfig,
 }
 
 #[derive(Debug, Error, Clone, PartialEq)]
 pub enum EngineError {
-    #[error("the queue is full ({needed} patches needed, {free} of {capacity} free); retry later")]
+    #[error(
+        "the queue is full ({needed} patches needed, {free} of {capacity} free); retry in {retry_after_s} s"
+    )]
     QueueFull {
         needed: usize,
         free: usize,
         capacity: usize,
+        /// The predicted time for the admitted work to drain.
+        retry_after_s: u64,
     },
     #[error("the cloud needs {needed} patches, more than the server's capacity of {capacity}")]
     TooLarge { needed: usize, capacity: usize },
+    #[error(
+        "the server is busy: this cloud would be done in {predicted_s:.0} s, over the {allowed_s:.0} s it may wait; retry in {retry_after_s} s"
+    )]
+    Busy {
+        predicted_s: f64,
+        allowed_s: f64,
+        retry_after_s: u64,
+    },
     #[error("the deadline passed before the cloud was filtered")]
     DeadlineExceeded,
     #[error("the server is shutting down")]
@@ -129,6 +145,7 @@ pub struct Engine {
     permits: Arc<Semaphore>,
     config: QueueConfig,
     pub metrics: Arc<EngineMetrics>,
+    ledger: Arc<WorkLedger>,
 }
 
 impl Engine {
@@ -142,15 +159,18 @@ impl Engine {
         tokio::spawn(queue_task(rx, config, metrics.clone()));
         let executor_tx = tx.clone();
         let executor_metrics = metrics.clone();
+        let ledger = Arc::new(WorkLedger::default());
+        let executor_ledger = ledger.clone();
         std::thread::Builder::new()
             .name("hybridpf-executor".into())
-            .spawn(move || executor_loop(denoiser, executor_tx, executor_metrics))
+            .spawn(move || executor_loop(denoiser, executor_tx, executor_metrics, executor_ledger))
             .expect("spawn the executor thread");
         Self {
             commands: tx,
             permits: Arc::new(Semaphore::new(config.capacity_patches)),
             config,
             metrics,
+            ledger,
         }
     }
 
@@ -161,6 +181,11 @@ impl Engine {
     /// Patches admitted right now (queued or running).
     pub fn patches_in_flight(&self) -> usize {
         self.config.capacity_patches - self.permits.available_permits()
+    }
+
+    /// Admitted work and the executor's measured rate.
+    pub fn ledger(&self) -> &WorkLedger {
+        &self.ledger
     }
 
     /// Stops admitting: later requests fail with `ShuttingDown`; admitted ones finish.
@@ -192,6 +217,29 @@ impl Engine {
             return Err(EngineError::Empty);
         }
         let start = Instant::now();
+        if self.permits.is_closed() {
+            return Err(EngineError::ShuttingDown);
+        }
+        // Admission by predicted wait, from the point count alone: a request
+        // that cannot make it is refused before any planning work.
+        let cost = (estimated_patches(points.len(), &self.config.patch)
+            * rule.iterations_before_planning()) as u64;
+        let allowed = [
+            deadline.map(|d| d.saturating_duration_since(start)),
+            self.config.max_queue_time,
+        ]
+        .into_iter()
+        .flatten()
+        .min()
+        .unwrap_or(Duration::MAX);
+        let _reservation = self
+            .ledger
+            .reserve(cost, allowed)
+            .map_err(|r| EngineError::Busy {
+                predicted_s: r.predicted_s,
+                allowed_s: r.allowed_s,
+                retry_after_s: r.retry_after_s,
+            })?;
         let patch_config = self.config.patch;
         let plan_points = points.clone();
         let (plan, inputs, planned) = tokio::task::spawn_blocking(move || {
@@ -262,6 +310,7 @@ impl Engine {
                 needed,
                 free: self.permits.available_permits(),
                 capacity,
+                retry_after_s: self.ledger.predicted_drain_s().ceil().clamp(1.0, 3600.0) as u64,
             }),
         }
     }
@@ -362,6 +411,7 @@ fn executor_loop(
     mut denoiser: Box<dyn PatchDenoiser + Send>,
     commands: mpsc::UnboundedSender<Command>,
     metrics: Arc<EngineMetrics>,
+    ledger: Arc<WorkLedger>,
 ) {
     loop {
         let (tx, rx) = oneshot::channel();
@@ -385,6 +435,7 @@ fn executor_loop(
         let seconds = started.elapsed().as_secs_f64();
         metrics.batch_size_patches.observe(batch.len() as f64);
         metrics.inference_seconds.observe(seconds);
+        ledger.observe_batch(batch.len(), iterations, seconds);
         match result {
             Ok(outputs) if outputs.len() == batch.len() => {
                 let mut seen: Vec<*const Job> = Vec::new();

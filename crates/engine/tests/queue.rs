@@ -58,6 +58,15 @@ struct Setup {
 }
 
 fn start(delay_ms: u64, capacity: usize, max_batch: usize) -> Setup {
+    start_with(delay_ms, capacity, max_batch, None)
+}
+
+fn start_with(
+    delay_ms: u64,
+    capacity: usize,
+    max_batch: usize,
+    max_queue_time: Option<Duration>,
+) -> Setup {
     let batches = Arc::new(Mutex::new(Vec::new()));
     let patches_run = Arc::new(AtomicUsize::new(0));
     let denoiser = Recorder {
@@ -69,6 +78,7 @@ fn start(delay_ms: u64, capacity: usize, max_batch: usize) -> Setup {
         max_batch_patches: max_batch,
         max_wait: Duration::ZERO,
         capacity_patches: capacity,
+        max_queue_time,
         patch: PatchConfig {
             patch_size: 50,
             coverage: 2.0,
@@ -242,4 +252,62 @@ async fn closing_stops_admission_and_drains_accepted_work() {
     assert_eq!(late.unwrap_err(), EngineError::ShuttingDown);
     assert!(s.engine.drained(Duration::from_secs(10)).await);
     assert_eq!(accepted.await.unwrap().unwrap().0.len(), 500);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn admission_refuses_at_once_what_cannot_finish_in_time() {
+    // 100 ms per batch of up to 4 patches; requests may wait 1 s.
+    let s = start_with(100, 100_000, 4, Some(Duration::from_secs(1)));
+    let rule = StepRule::Fixed(StepSchedule {
+        alpha: 0.5,
+        iterations: 1,
+    });
+    // Measures the rate: 500 points are 20 patches, 5 batches.
+    s.engine
+        .filter(cloud(500, 1), rule.clone(), None)
+        .await
+        .unwrap();
+    let rate = s.engine.ledger().seconds_per_patch_step().unwrap();
+    assert!((0.02..0.06).contains(&rate), "{rate} s per patch-step");
+    // About 2 s of work: admitted, since nothing else is queued.
+    let e = s.engine.clone();
+    let big = {
+        let rule = rule.clone();
+        tokio::spawn(async move { e.filter(cloud(2000, 2), rule, None).await })
+    };
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    let t = Instant::now();
+    let refused = s.engine.filter(cloud(500, 3), rule.clone(), None).await;
+    assert!(
+        t.elapsed() < Duration::from_millis(50),
+        "refusal took {:?}",
+        t.elapsed()
+    );
+    match refused {
+        Err(EngineError::Busy {
+            predicted_s,
+            allowed_s,
+            retry_after_s,
+        }) => {
+            assert!(predicted_s > allowed_s, "{predicted_s} vs {allowed_s}");
+            assert_eq!(allowed_s, 1.0);
+            assert!((1..=5).contains(&retry_after_s), "{retry_after_s}");
+        }
+        other => panic!("expected Busy, got {other:?}"),
+    }
+    // A tight deadline is the limit too.
+    let tight = s
+        .engine
+        .filter(
+            cloud(500, 4),
+            rule.clone(),
+            Some(Instant::now() + Duration::from_millis(300)),
+        )
+        .await;
+    assert!(matches!(tight, Err(EngineError::Busy { .. })), "{tight:?}");
+    big.await.unwrap().unwrap();
+    assert_eq!(s.engine.ledger().queued_patch_steps(), 0);
+    // Drained: it fits again.
+    s.engine.filter(cloud(500, 3), rule, None).await.unwrap();
+    assert_eq!(s.engine.ledger().queued_patch_steps(), 0);
 }
