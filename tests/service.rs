@@ -245,6 +245,68 @@ async fn bad_http_input_gets_its_exact_status() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_request_that_would_wait_too_long_is_refused_at_once() {
+    let s = start(&["--max-queue-time-s", "0.2", "--max-batch-patches", "1"]);
+    let url = format!("{}/filter", s.http);
+    let cloud = std::fs::read(fixtures().join("open3d_double_normals_colors.ply")).unwrap();
+    let slow = {
+        let (url, cloud) = (url.clone(), cloud.clone());
+        tokio::spawn(async move {
+            // Well over a second of work (as in the test below), admitted on an idle server.
+            post(
+                &format!("{url}?iterations=32&alpha=0.5"),
+                cloud,
+                "application/octet-stream",
+            )
+            .await
+        })
+    };
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let asked = Instant::now();
+    let (st, headers, body) = post(
+        &format!("{url}?alpha=0.5"),
+        cloud.clone(),
+        "application/octet-stream",
+    )
+    .await;
+    let took = asked.elapsed();
+    assert_eq!(
+        (st, error_type(&body).as_str()),
+        (429, "queue_full"),
+        "{body:?}"
+    );
+    assert!(
+        String::from_utf8_lossy(&body).contains("would be done in"),
+        "{body:?}"
+    );
+    // Refused from the point count, before any planning: milliseconds.
+    assert!(
+        took < Duration::from_millis(500),
+        "the refusal took {took:?}"
+    );
+    let retry: u64 = headers["retry-after"].to_str().unwrap().parse().unwrap();
+    assert!(retry >= 1, "{retry}");
+    assert_eq!(slow.await.unwrap().0, 200);
+    let metrics = reqwest::get(format!("{}/metrics", s.http))
+        .await
+        .unwrap()
+        .text()
+        .await
+        .unwrap();
+    assert!(
+        metrics.contains("\nhybridpf_queued_patch_steps 0\n"),
+        "{metrics}"
+    );
+    let rate: f64 = metrics
+        .lines()
+        .find_map(|l| l.strip_prefix("hybridpf_seconds_per_patch_step "))
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert!(rate > 0.0, "{metrics}");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn full_queue_is_429_and_deadline_is_504() {
     let s = start(&["--queue-capacity-patches", "12", "--max-batch-patches", "2"]);
     let url = format!("{}/filter", s.http);

@@ -55,11 +55,22 @@ async fn readyz(State(state): State<Arc<AppState>>) -> Response {
 }
 
 async fn metrics(State(state): State<Arc<AppState>>) -> Response {
-    (
-        [(header::CONTENT_TYPE, "text/plain; version=0.0.4")],
-        state.engine.metrics.render(),
-    )
-        .into_response()
+    let mut text = state.engine.metrics.render();
+    // The admission ledger: what autoscaling should follow (queued work in
+    // seconds at the measured rate), not CPU.
+    let ledger = state.engine.ledger();
+    text.push_str(&format!(
+        "# HELP hybridpf_queued_patch_steps Patch-steps admitted and not yet answered.\n\
+         # TYPE hybridpf_queued_patch_steps gauge\nhybridpf_queued_patch_steps {}\n\
+         # HELP hybridpf_seconds_per_patch_step The executor's measured time per patch-step (0 until measured).\n\
+         # TYPE hybridpf_seconds_per_patch_step gauge\nhybridpf_seconds_per_patch_step {}\n\
+         # HELP hybridpf_predicted_wait_seconds Predicted seconds until the admitted work is done.\n\
+         # TYPE hybridpf_predicted_wait_seconds gauge\nhybridpf_predicted_wait_seconds {}\n",
+        ledger.queued_patch_steps(),
+        ledger.seconds_per_patch_step().unwrap_or(0.0),
+        ledger.predicted_drain_s(),
+    ));
+    ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text).into_response()
 }
 
 async fn info_handler(State(state): State<Arc<AppState>>) -> Response {

@@ -80,16 +80,17 @@ spec:
             preStop:
               sleep:
                 seconds: 5
-          # Measured (README, "Sizing a replica"): 70 MiB idle; a 50K-point
-          # request peaks near 300 MiB more on its own. Requests: 2 cores (one
-          # executor, one rayon thread per core) and the memory of the queue
-          # this config admits; the limit leaves room for one largest cloud.
+          # Sizing (deploy/README.md): 72 MiB idle; peaks measured 361 MiB
+          # with one 50K-point request, 424 MiB with four at once or sixteen
+          # 10K, 389 MiB with one 500K. The executor's batch working set
+          # dominates, not the queued clouds. CPU: one executor uses every
+          # core it gets; 2 cores per replica.
           resources:
             requests:
               cpu: "2"
-              memory: 1536Mi
+              memory: 512Mi
             limits:
-              memory: 3Gi
+              memory: 1536Mi
           securityContext:
             allowPrivilegeEscalation: false
             readOnlyRootFilesystem: true

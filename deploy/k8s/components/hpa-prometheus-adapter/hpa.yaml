@@ -2,12 +2,12 @@
 # per-pod custom metric, with this rule in the adapter's config:
 #
 #   rules:
-#     - seriesQuery: 'hybridpf_queue_depth_patches{namespace!="",pod!=""}'
+#     - seriesQuery: 'hybridpf_predicted_wait_seconds{namespace!="",pod!=""}'
 #       resources: {overrides: {namespace: {resource: namespace}, pod: {resource: pod}}}
-#       name: {as: hybridpf_queue_depth_patches}
+#       name: {as: hybridpf_predicted_wait_seconds}
 #       metricsQuery: 'avg_over_time(<<.Series>>{<<.LabelMatchers>>}[1m])'
 #
-# and the HPA keeps the average queue per pod near 360 patches (~30 s of work).
+# and the HPA keeps each pod's predicted wait near 30 s of queued work.
 apiVersion: autoscaling/v2
 kind: HorizontalPodAutoscaler
 metadata:
@@ -23,10 +23,10 @@ spec:
     - type: Pods
       pods:
         metric:
-          name: hybridpf_queue_depth_patches
+          name: hybridpf_predicted_wait_seconds
         target:
           type: AverageValue
-          averageValue: "360"
+          averageValue: "30"
   behavior:
     scaleDown:
       stabilizationWindowSeconds: 300

@@ -1,8 +1,8 @@
 # Scale on the work waiting, not on CPU: a replica's CPU is pegged whenever it
-# serves anything, so CPU cannot tell one queued patch from a thousand.
-# Target: about 30 s of queued work per replica (a 2-core replica serves about
-# 12 patches/s; 50K points at the default coverage are 75 patches per step
-# pass; see the README's sizing).
+# serves anything, so CPU cannot tell one queued patch from a thousand. Each
+# replica exports hybridpf_predicted_wait_seconds (its admitted work at its
+# own measured rate); the target is 30 s of queued work per replica, a
+# quarter of the 120 s beyond which a replica refuses (--max-queue-time-s).
 apiVersion: keda.sh/v1alpha1
 kind: ScaledObject
 metadata:
@@ -25,6 +25,6 @@ spec:
     - type: prometheus
       metadata:
         serverAddress: http://prometheus-operated.monitoring.svc:9090
-        query: sum(hybridpf_queue_depth_patches{service="hybridpf"})
-        threshold: "360"
+        query: sum(hybridpf_predicted_wait_seconds{service="hybridpf"})
+        threshold: "30"
         activationThreshold: "1"
