@@ -13,9 +13,10 @@ use crate::patching::PatchConfig;
 
 /// Weight of the newest batch in the measured rate.
 const RATE_SMOOTHING: f64 = 0.2;
-/// A plan adds a few patches for points no seed patch covers (a few %, more
-/// on uneven clouds); the prediction counts them in.
-const UNCOVERED_MARGIN: f64 = 1.05;
+/// A plan adds patches for the points no seed patch covers: 15 seeds became
+/// 21 patches for a 10K-point pig, 75 became 107 at 50K (1.4×); the
+/// prediction counts them in.
+const UNCOVERED_MARGIN: f64 = 1.45;
 
 /// Admitted work and the executor's rate, shared by the requests and the executor.
 #[derive(Debug, Default)]
@@ -188,7 +189,7 @@ mod tests {
         };
         assert_eq!(estimated_patches(0, &c), 0);
         assert_eq!(estimated_patches(10, &c), 2); // one seed patch of all 10 points, plus margin
-        assert_eq!(estimated_patches(10_000, &c), 16);
-        assert_eq!(estimated_patches(50_000, &c), 79);
+        assert_eq!(estimated_patches(10_000, &c), 22);
+        assert_eq!(estimated_patches(50_000, &c), 109);
     }
 }
