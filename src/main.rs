@@ -3,6 +3,7 @@
 mod commands;
 mod files;
 mod models;
+mod render;
 mod server;
 
 use std::process::ExitCode;
@@ -39,6 +40,8 @@ enum Command {
     Noise(commands::noise::NoiseArgs),
     /// Describe the embedded (or a given) model and the presets.
     Info(commands::info::InfoArgs),
+    /// Draw a cloud (or a cloud and its filtered version, coloured by displacement) to PNG.
+    Render(commands::render::RenderArgs),
     /// Probe a running service's /readyz (exit 0 on 200), e.g. as a container HEALTHCHECK.
     Health(commands::health::HealthArgs),
 }
@@ -53,6 +56,7 @@ fn main() -> ExitCode {
         Command::Noise(args) => commands::noise::run(args),
         Command::Info(args) => commands::info::run(args),
         Command::Health(args) => commands::health::run(args),
+        Command::Render(args) => commands::render::run(args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -413,3 +413,63 @@ fn the_embedded_model_denoises_a_held_out_shape() {
     assert!(cd < 0.85 * noisy_cd, "CD {noisy_cd} → {cd}");
     assert!(p2m < 0.75 * noisy_p2m, "P2M {noisy_p2m} → {p2m}");
 }
+
+#[test]
+fn render_draws_one_cloud_or_a_comparison() {
+    let dir = tempfile::tempdir().unwrap();
+    let cloud = fixtures().join("open3d_double_normals_colors.ply");
+    let moved = dir.path().join("moved.ply");
+    run_ok(
+        bin()
+            .args(["filter", "--alpha", "0.5"])
+            .arg(&cloud)
+            .arg(&moved),
+    );
+    let png_size = |path: &Path| {
+        let bytes = std::fs::read(path).unwrap();
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+        // IHDR: width and height, big-endian, after the 8-byte signature and 8 bytes of chunk header.
+        let be = |i: usize| u32::from_be_bytes(bytes[i..i + 4].try_into().unwrap());
+        (be(16), be(20))
+    };
+    let one = dir.path().join("one.png");
+    run_ok(
+        bin()
+            .arg("render")
+            .arg(&cloud)
+            .arg(&one)
+            .args(["--size", "320x240"]),
+    );
+    assert_eq!(png_size(&one), (320, 240));
+    let two = dir.path().join("two.png");
+    run_ok(
+        bin()
+            .arg("render")
+            .arg(&cloud)
+            .arg(&two)
+            .arg("--compare")
+            .arg(&moved)
+            .args(["--size", "200x200", "--azimuth", "-60", "--elevation", "45"]),
+    );
+    // Two panels and the legend.
+    assert_eq!(png_size(&two), (2 * 200 + 190, 200));
+    // Different point counts cannot be compared point by point.
+    let other = fixtures().join("cloudcompare_big_endian_scalars.ply");
+    let err = run_err(
+        bin()
+            .arg("render")
+            .arg(&cloud)
+            .arg(&two)
+            .arg("--compare")
+            .arg(&other),
+    );
+    assert!(err.contains("same points in the same order"), "{err}");
+    let err = run_err(
+        bin()
+            .arg("render")
+            .arg(&cloud)
+            .arg(&one)
+            .args(["--size", "5x5"]),
+    );
+    assert!(err.contains("--size"), "{err}");
+}

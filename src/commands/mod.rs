@@ -3,4 +3,5 @@ pub mod filter;
 pub mod health;
 pub mod info;
 pub mod noise;
+pub mod render;
 pub mod sample;

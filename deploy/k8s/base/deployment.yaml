@@ -80,9 +80,9 @@ spec:
             preStop:
               sleep:
                 seconds: 5
-          # Sizing (deploy/README.md): 72 MiB idle; peaks measured 361 MiB
-          # with one 50K-point request, 424 MiB with four at once or sixteen
-          # 10K, 389 MiB with one 500K. The executor's batch working set
+          # Sizing (deploy/README.md, deploy/measure-memory.sh): 68 MiB idle;
+          # peaks 332 MiB with one 50K-point request, 386 MiB with four at
+          # once, 431 MiB with sixteen 10K, 396 MiB with one 500K. The executor's batch working set
           # dominates, not the queued clouds. CPU: one executor uses every
           # core it gets; 2 cores per replica.
           resources:
