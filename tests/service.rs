@@ -83,6 +83,23 @@ async fn post(
     (status, headers, r.bytes().await.unwrap().to_vec())
 }
 
+/// 32 steps of a 300-point cloud: well over a second of work, so it is still
+/// queued when a second request arrives 300 ms later.
+fn spawn_slow_request(
+    url: &str,
+    cloud: &[u8],
+) -> tokio::task::JoinHandle<(u16, reqwest::header::HeaderMap, Vec<u8>)> {
+    let (url, cloud) = (url.to_string(), cloud.to_vec());
+    tokio::spawn(async move {
+        post(
+            &format!("{url}?iterations=32&alpha=0.5"),
+            cloud,
+            "application/octet-stream",
+        )
+        .await
+    })
+}
+
 fn error_type(body: &[u8]) -> String {
     let v: serde_json::Value = serde_json::from_slice(body).expect("JSON error body");
     assert!(v["error"].as_str().is_some_and(|e| !e.is_empty()));
@@ -249,18 +266,7 @@ async fn a_request_that_would_wait_too_long_is_refused_at_once() {
     let s = start(&["--max-queue-time-s", "0.2", "--max-batch-patches", "1"]);
     let url = format!("{}/filter", s.http);
     let cloud = std::fs::read(fixtures().join("open3d_double_normals_colors.ply")).unwrap();
-    let slow = {
-        let (url, cloud) = (url.clone(), cloud.clone());
-        tokio::spawn(async move {
-            // Well over a second of work (as in the test below), admitted on an idle server.
-            post(
-                &format!("{url}?iterations=32&alpha=0.5"),
-                cloud,
-                "application/octet-stream",
-            )
-            .await
-        })
-    };
+    let slow = spawn_slow_request(&url, &cloud);
     tokio::time::sleep(Duration::from_millis(300)).await;
     let asked = Instant::now();
     let (st, headers, body) = post(
@@ -311,19 +317,7 @@ async fn full_queue_is_429_and_deadline_is_504() {
     let s = start(&["--queue-capacity-patches", "12", "--max-batch-patches", "2"]);
     let url = format!("{}/filter", s.http);
     let cloud = std::fs::read(fixtures().join("open3d_double_normals_colors.ply")).unwrap(); // 300 points → 9 patches
-    let slow = {
-        let (url, cloud) = (url.clone(), cloud.clone());
-        tokio::spawn(async move {
-            post(
-                // 32 steps: well over a second of work, so it is still
-                // queued when the second request arrives 300 ms later.
-                &format!("{url}?iterations=32&alpha=0.5"),
-                cloud,
-                "application/octet-stream",
-            )
-            .await
-        })
-    };
+    let slow = spawn_slow_request(&url, &cloud);
     tokio::time::sleep(Duration::from_millis(300)).await;
     let (st, headers, body) = post(
         &format!("{url}?alpha=0.5"),

@@ -204,6 +204,27 @@ fn protocol_name(p: Protocol) -> &'static str {
     }
 }
 
+/// The run's report, before its scenario's own figures.
+fn report(
+    setup: &Setup,
+    scenario: &str,
+    protocol: &str,
+    concurrency: usize,
+    start: Instant,
+    records: &[Record],
+) -> Report {
+    Report::new(
+        scenario,
+        protocol,
+        &setup.target,
+        setup.payload.points,
+        concurrency,
+        start.elapsed().as_secs_f64(),
+        records,
+        setup.tolerance,
+    )
+}
+
 fn finish(mut report: Report, setup: &Setup) -> Result<Report, String> {
     let md = report.markdown();
     println!("{md}");
@@ -231,15 +252,13 @@ async fn steady(a: SteadyArgs) -> Result<Report, String> {
     let setup = Arc::new(setup(&a.common, false).await?);
     let start = Instant::now();
     let records = closed_loop(&setup, a.concurrency, start).await;
-    let report = Report::new(
+    let report = report(
+        &setup,
         "steady",
         protocol_name(setup.protocol),
-        &setup.target,
-        setup.payload.points,
         a.concurrency,
-        start.elapsed().as_secs_f64(),
+        start,
         &records,
-        setup.tolerance,
     );
     finish(report, &setup)
 }
@@ -276,15 +295,13 @@ async fn overload(a: OverloadArgs) -> Result<Report, String> {
             records.push(r);
         }
     }
-    let mut report = Report::new(
+    let mut report = report(
+        &setup,
         "overload",
         protocol_name(setup.protocol),
-        &setup.target,
-        setup.payload.points,
         0,
-        start.elapsed().as_secs_f64(),
+        start,
         &records,
-        setup.tolerance,
     );
     let rejected = records.iter().filter(|r| !r.accepted).count();
     report.extra = json!({
@@ -334,15 +351,13 @@ async fn soak(a: SoakArgs) -> Result<Report, String> {
     });
     let records = closed_loop(&setup, a.concurrency, start).await;
     let samples = sampler.await.unwrap_or_default();
-    let mut report = Report::new(
+    let mut report = report(
+        &setup,
         "soak",
         protocol_name(setup.protocol),
-        &setup.target,
-        setup.payload.points,
         a.concurrency,
-        start.elapsed().as_secs_f64(),
+        start,
         &records,
-        setup.tolerance,
     );
     // Growth is judged after warm-up: from the sample at a tenth of the run on.
     let warm = samples
@@ -490,16 +505,7 @@ async fn stream(a: StreamArgs) -> Result<Report, String> {
             retry_after_s: None,
         });
     }
-    let mut report = Report::new(
-        "stream",
-        "gRPC StreamFrames",
-        &setup.target,
-        setup.payload.points,
-        1,
-        start.elapsed().as_secs_f64(),
-        &records,
-        setup.tolerance,
-    );
+    let mut report = report(&setup, "stream", "gRPC StreamFrames", 1, start, &records);
     report.extra = json!({
         "fps_offered": a.fps,
         "frames_offered": offered,
@@ -536,15 +542,13 @@ async fn failover(a: FailoverArgs) -> Result<Report, String> {
     });
     let records = closed_loop(&setup, a.concurrency, start).await;
     let (killed_at, kill_ok) = killer.await.map_err(|e| e.to_string())?;
-    let mut report = Report::new(
+    let mut report = report(
+        &setup,
         "failover",
         protocol_name(setup.protocol),
-        &setup.target,
-        setup.payload.points,
         a.concurrency,
-        start.elapsed().as_secs_f64(),
+        start,
         &records,
-        setup.tolerance,
     );
     let before = Latency::of(
         records
