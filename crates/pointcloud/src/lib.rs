@@ -14,6 +14,7 @@ pub mod metrics;
 pub mod neighbours;
 pub mod noise;
 pub mod noise_level;
+pub mod outliers;
 pub mod sampling;
 
 pub use mesh::TriangleMesh;
