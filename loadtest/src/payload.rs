@@ -8,7 +8,7 @@ use hybridpf_pointcloud::cloud::{Column, PropertyKind};
 use hybridpf_pointcloud::noise::{NoiseKind, add_noise};
 use hybridpf_pointcloud::ply::{ReadLimits, ScalarType, Spelling, TypeName, read_ply, write_ply};
 use hybridpf_pointcloud::sampling::sample_blue_noise;
-use hybridpf_pointcloud::{Encoding, PointCloud, TriangleMesh};
+use hybridpf_pointcloud::{Encoding, PointCloud, TriangleMesh, UnitSphere};
 
 use crate::pb;
 
@@ -110,19 +110,9 @@ fn from_cloud(mut cloud: PointCloud) -> Result<Payload, PayloadError> {
             .flat_map(|&v| (v as f32).to_le_bytes())
             .collect()
     };
-    let (lo, hi) = cloud.bounds().expect("a non-empty cloud has bounds");
-    let centre = [0, 1, 2].map(|k| 0.5 * (lo[k] + hi[k]));
-    let radius = cloud
-        .positions
-        .iter()
-        .map(|p| {
-            (0..3)
-                .map(|k| (p[k] - centre[k]).powi(2))
-                .sum::<f64>()
-                .sqrt()
-        })
-        .fold(0.0, f64::max)
-        .max(f64::MIN_POSITIVE);
+    let radius = UnitSphere::of(&cloud.positions)
+        .expect("a non-empty cloud has a bounding sphere")
+        .radius;
     Ok(Payload {
         points: n,
         ply: write_ply(&cloud, None),

@@ -130,8 +130,7 @@ pub fn estimated_patches(points: usize, config: &PatchConfig) -> usize {
     if points == 0 {
         return 0;
     }
-    let k = config.patch_size.clamp(1, points);
-    let seeds = ((config.coverage * points as f64 / k as f64).floor() as usize).clamp(1, points);
+    let (_, seeds) = config.seeds(points);
     ((seeds as f64 * UNCOVERED_MARGIN).ceil() as usize).min(points)
 }
 

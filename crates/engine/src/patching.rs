@@ -27,6 +27,15 @@ pub struct PatchConfig {
     pub coverage: f64,
 }
 
+impl PatchConfig {
+    /// Points per patch and seed patches for a cloud of `n > 0` points.
+    pub fn seeds(&self, n: usize) -> (usize, usize) {
+        let k = self.patch_size.clamp(1, n);
+        let count = ((self.coverage * n as f64 / k as f64).floor() as usize).clamp(1, n);
+        (k, count)
+    }
+}
+
 /// The default coverage. The reference uses 6; on the tuning shapes (1–3 %
 /// noise) 1.5 filtered within 1 % of 6's Chamfer distance at 10K points and
 /// of 2's at 50K. Gap-filling patches keep the count above ⌊coverage·N/K⌋
@@ -83,9 +92,8 @@ impl PatchPlan {
     pub fn new(points: &[[f64; 3]], config: &PatchConfig) -> Self {
         assert!(!points.is_empty(), "cannot patch an empty cloud");
         let n = points.len();
-        let k = config.patch_size.clamp(1, n);
+        let (k, count) = config.seeds(n);
         let sphere = UnitSphere::of(points).expect("non-empty");
-        let count = ((config.coverage * n as f64 / k as f64).floor() as usize).clamp(1, n);
         let index = KdIndex::new(points);
         let seeds = farthest_point_sampling(points, count, 0);
         let mut patches: Vec<Patch> = seeds
