@@ -9,6 +9,7 @@ pub mod ply;
 
 pub use cloud::{Encoding, PointCloud, UnitSphere};
 pub mod fps;
+pub mod las;
 pub mod mesh;
 pub mod metrics;
 pub mod neighbours;

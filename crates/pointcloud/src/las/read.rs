@@ -1,0 +1,169 @@
+//! LAS/LAZ reader over a complete byte buffer: every size the header declares
+//! is checked against the bytes present before anything is allocated from it.
+
+use std::io::Cursor;
+use std::panic::{AssertUnwindSafe, catch_unwind};
+
+use super::LasCloud;
+use super::error::LasError;
+use super::header::*;
+use crate::ply::ReadLimits;
+
+/// LASzip's VLR: user id "laszip encoded", record id 22204.
+pub(super) const LASZIP_USER_ID: &[u8] = b"laszip encoded";
+pub(super) const LASZIP_RECORD_ID: u16 = 22204;
+
+/// Points decompressed per call: memory grows with what the data really
+/// holds, not with what the header claims.
+const LAZ_BLOCK_POINTS: usize = 1 << 16;
+
+pub fn read_las(data: &[u8], limits: &ReadLimits) -> Result<LasCloud, LasError> {
+    if data.len() > limits.max_bytes {
+        return Err(LasError::TooLarge {
+            len: data.len(),
+            limit: limits.max_bytes,
+        });
+    }
+    let header = LasHeader::parse(data)?;
+    if header.point_count > limits.max_points as u64 {
+        return Err(LasError::TooManyPoints {
+            count: header.point_count,
+            limit: limits.max_points,
+        });
+    }
+    if header.point_count == 0 {
+        return Err(LasError::EmptyCloud);
+    }
+    let laz_vlr = find_laszip_vlr(data, &header)?;
+    let compressed = LasHeader::compressed_bits(data);
+    let start = header.offset_to_point_data as usize;
+    let n = header.point_count as usize;
+    let len = header.record_length as usize;
+    let (records, tail, laz_vlr) = match (compressed, laz_vlr) {
+        (false, _) => {
+            let needed = n as u128 * len as u128;
+            if start as u128 + needed > data.len() as u128 {
+                return Err(LasError::DeclaredSizeExceedsBody {
+                    count: header.point_count,
+                    record_length: header.record_length,
+                    offset: start as u64,
+                    available: data.len(),
+                });
+            }
+            let end = start + n * len;
+            (data[start..end].to_vec(), data[end..].to_vec(), None)
+        }
+        (true, None) => {
+            return Err(LasError::Laz(
+                "the point format is marked compressed but there is no laszip VLR".into(),
+            ));
+        }
+        (true, Some(payload)) => {
+            let waveform_internal = u16_at(data, 6) & 0b10 != 0;
+            if waveform_internal {
+                return Err(LasError::Unsupported(
+                    "LAZ with internal waveform packets is not supported".into(),
+                ));
+            }
+            let records = decompress(data, &header, payload)?;
+            let tail = if header.version.1 >= 4 && header.evlr_count > 0 {
+                let s = header.evlr_start;
+                if s < start as u64 || s > data.len() as u64 {
+                    return Err(LasError::Header(format!(
+                        "EVLRs start at byte {s}, outside the file's point data and end ({start}–{})",
+                        data.len()
+                    )));
+                }
+                data[s as usize..].to_vec()
+            } else {
+                Vec::new()
+            };
+            (records, tail, Some(payload.to_vec()))
+        }
+    };
+    let mut positions = Vec::with_capacity(n);
+    for record in records.chunks_exact(len) {
+        let mut p = [0.0; 3];
+        for (a, v) in p.iter_mut().enumerate() {
+            *v = i32_at(record, 4 * a) as f64 * header.scale[a] + header.offset[a];
+        }
+        positions.push(p);
+    }
+    Ok(LasCloud {
+        positions,
+        header,
+        prefix: data[..start].to_vec(),
+        records,
+        tail,
+        laz_vlr,
+    })
+}
+
+/// Walks the VLRs between the header and the point data; returns the laszip
+/// VLR's payload if there is one.
+fn find_laszip_vlr<'a>(data: &'a [u8], header: &LasHeader) -> Result<Option<&'a [u8]>, LasError> {
+    let end = header.offset_to_point_data as usize;
+    let mut at = header.header_size as usize;
+    let mut found = None;
+    for _ in 0..header.vlr_count {
+        if at + VLR_HEADER_SIZE > end {
+            return Err(LasError::Vlr {
+                offset: at,
+                message: format!(
+                    "the header declares {} VLRs but they run past the point data at byte {end}",
+                    header.vlr_count
+                ),
+            });
+        }
+        let user_id = &data[at + 2..at + 18];
+        let record_id = u16_at(data, at + 18);
+        let length = u16_at(data, at + 20) as usize;
+        let body = at + VLR_HEADER_SIZE;
+        if body + length > end {
+            return Err(LasError::Vlr {
+                offset: at,
+                message: format!("its {length} bytes run past the point data at byte {end}"),
+            });
+        }
+        let user = user_id.split(|&b| b == 0).next().unwrap_or(&[]);
+        if user == LASZIP_USER_ID && record_id == LASZIP_RECORD_ID {
+            found = Some(&data[body..body + length]);
+        }
+        at = body + length;
+    }
+    Ok(found)
+}
+
+fn decompress(data: &[u8], header: &LasHeader, payload: &[u8]) -> Result<Vec<u8>, LasError> {
+    let laz = |e: &dyn std::fmt::Display| LasError::Laz(e.to_string());
+    let vlr = laz::LazVlr::from_buffer(payload).map_err(|e| laz(&e))?;
+    if vlr.items_size() != header.record_length as u64 {
+        return Err(LasError::Laz(format!(
+            "the laszip VLR describes {}-byte records but the header says {}",
+            vlr.items_size(),
+            header.record_length
+        )));
+    }
+    let n = header.point_count as usize;
+    let len = header.record_length as usize;
+    // laz-rs indexes its input on trust in places; a malformed stream must
+    // come back as an error, never take the process down.
+    let decoded = catch_unwind(AssertUnwindSafe(|| -> Result<Vec<u8>, LasError> {
+        let mut cursor = Cursor::new(data);
+        cursor.set_position(header.offset_to_point_data as u64);
+        let mut decompressor = laz::LasZipDecompressor::new(cursor, vlr).map_err(|e| laz(&e))?;
+        let mut records = Vec::new();
+        let mut done = 0;
+        while done < n {
+            let block = (n - done).min(LAZ_BLOCK_POINTS);
+            let from = records.len();
+            records.resize(from + block * len, 0);
+            decompressor
+                .decompress_many(&mut records[from..])
+                .map_err(|e| LasError::Laz(format!("point {done}: {e}")))?;
+            done += block;
+        }
+        Ok(records)
+    }));
+    decoded.unwrap_or_else(|_| Err(LasError::Laz("the compressed point data is corrupt".into())))
+}
