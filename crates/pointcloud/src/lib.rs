@@ -16,6 +16,7 @@ pub mod neighbours;
 pub mod noise;
 pub mod noise_level;
 pub mod outliers;
+pub mod pcd;
 pub mod sampling;
 
 pub use mesh::TriangleMesh;
