@@ -8,6 +8,7 @@ pub mod cloud;
 pub mod ply;
 
 pub use cloud::{Encoding, PointCloud, UnitSphere};
+pub mod format;
 pub mod fps;
 pub mod las;
 pub mod mesh;
@@ -19,5 +20,6 @@ pub mod outliers;
 pub mod pcd;
 pub mod sampling;
 
+pub use format::{CloudFile, Format, FormatError, Written};
 pub use mesh::TriangleMesh;
 pub use neighbours::KdIndex;

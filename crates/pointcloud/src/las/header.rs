@@ -19,6 +19,7 @@ pub(super) const OFF_SCALE: usize = 131;
 pub(super) const OFF_OFFSET: usize = 155;
 /// max x, min x, max y, min y, max z, min z.
 pub(super) const OFF_BOUNDS: usize = 179;
+pub(super) const OFF_WAVEFORM_START: usize = 227;
 pub(super) const OFF_EVLR_START: usize = 235;
 pub(super) const OFF_EVLR_COUNT: usize = 243;
 pub(super) const OFF_COUNT_14: usize = 247;

@@ -9,6 +9,7 @@
 //! the point block are carried through as read; only X, Y, Z (and, when a point
 //! moved, the header's bounds) are rewritten.
 
+mod convert;
 mod error;
 mod header;
 mod read;
@@ -34,6 +35,9 @@ pub struct LasCloud {
     /// Bytes after the point records: waveform packets and EVLRs. For LAZ only
     /// the EVLRs are kept (the chunk table is rewritten by the compressor).
     tail: Vec<u8>,
+    /// Where `tail` started in the file read: header offsets into it (EVLRs,
+    /// waveform packets) are shifted by as much as the data before it changed.
+    tail_start: u64,
     /// The laszip VLR's payload, for LAZ.
     laz_vlr: Option<Vec<u8>>,
 }

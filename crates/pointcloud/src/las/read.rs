@@ -39,7 +39,7 @@ pub fn read_las(data: &[u8], limits: &ReadLimits) -> Result<LasCloud, LasError> 
     let start = header.offset_to_point_data as usize;
     let n = header.point_count as usize;
     let len = header.record_length as usize;
-    let (records, tail, laz_vlr) = match (compressed, laz_vlr) {
+    let (records, tail, laz_vlr, tail_start) = match (compressed, laz_vlr) {
         (false, _) => {
             let needed = n as u128 * len as u128;
             if start as u128 + needed > data.len() as u128 {
@@ -51,7 +51,12 @@ pub fn read_las(data: &[u8], limits: &ReadLimits) -> Result<LasCloud, LasError> 
                 });
             }
             let end = start + n * len;
-            (data[start..end].to_vec(), data[end..].to_vec(), None)
+            (
+                data[start..end].to_vec(),
+                data[end..].to_vec(),
+                None,
+                end as u64,
+            )
         }
         (true, None) => {
             return Err(LasError::Laz(
@@ -66,7 +71,7 @@ pub fn read_las(data: &[u8], limits: &ReadLimits) -> Result<LasCloud, LasError> 
                 ));
             }
             let records = decompress(data, &header, payload)?;
-            let tail = if header.version.1 >= 4 && header.evlr_count > 0 {
+            let (tail, tail_start) = if header.version.1 >= 4 && header.evlr_count > 0 {
                 let s = header.evlr_start;
                 if s < start as u64 || s > data.len() as u64 {
                     return Err(LasError::Header(format!(
@@ -74,11 +79,11 @@ pub fn read_las(data: &[u8], limits: &ReadLimits) -> Result<LasCloud, LasError> 
                         data.len()
                     )));
                 }
-                data[s as usize..].to_vec()
+                (data[s as usize..].to_vec(), s)
             } else {
-                Vec::new()
+                (Vec::new(), data.len() as u64)
             };
-            (records, tail, Some(payload.to_vec()))
+            (records, tail, Some(payload.to_vec()), tail_start)
         }
     };
     let mut positions = Vec::with_capacity(n);
@@ -95,16 +100,27 @@ pub fn read_las(data: &[u8], limits: &ReadLimits) -> Result<LasCloud, LasError> 
         prefix: data[..start].to_vec(),
         records,
         tail,
+        tail_start,
         laz_vlr,
     })
 }
 
-/// Walks the VLRs between the header and the point data; returns the laszip
-/// VLR's payload if there is one.
 fn find_laszip_vlr<'a>(data: &'a [u8], header: &LasHeader) -> Result<Option<&'a [u8]>, LasError> {
+    let (spans, _) = vlr_spans(data, header)?;
+    Ok(spans
+        .into_iter()
+        .find_map(|(s, e, laszip)| laszip.then(|| &data[s + VLR_HEADER_SIZE..e])))
+}
+
+/// The VLRs between the header and the point data as (start, end, is the
+/// laszip VLR), and where the last one ends.
+pub(super) fn vlr_spans(
+    data: &[u8],
+    header: &LasHeader,
+) -> Result<(Vec<(usize, usize, bool)>, usize), LasError> {
     let end = header.offset_to_point_data as usize;
     let mut at = header.header_size as usize;
-    let mut found = None;
+    let mut spans = Vec::new();
     for _ in 0..header.vlr_count {
         if at + VLR_HEADER_SIZE > end {
             return Err(LasError::Vlr {
@@ -126,12 +142,11 @@ fn find_laszip_vlr<'a>(data: &'a [u8], header: &LasHeader) -> Result<Option<&'a 
             });
         }
         let user = user_id.split(|&b| b == 0).next().unwrap_or(&[]);
-        if user == LASZIP_USER_ID && record_id == LASZIP_RECORD_ID {
-            found = Some(&data[body..body + length]);
-        }
+        let laszip = user == LASZIP_USER_ID && record_id == LASZIP_RECORD_ID;
+        spans.push((at, body + length, laszip));
         at = body + length;
     }
-    Ok(found)
+    Ok((spans, at))
 }
 
 fn decompress(data: &[u8], header: &LasHeader, payload: &[u8]) -> Result<Vec<u8>, LasError> {

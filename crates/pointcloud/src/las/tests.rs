@@ -291,3 +291,39 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn las_and_laz_convert_into_each_other() {
+    for (minor, format) in [(2u8, 3u8), (4, 6), (4, 8)] {
+        let plain = read_las(
+            &make_las(minor, format, 2, 500, false),
+            &ReadLimits::default(),
+        )
+        .unwrap();
+        let laz = plain.with_compression(true).unwrap();
+        let (bytes, _) = write_las(&laz).unwrap();
+        let back = read_las(&bytes, &ReadLimits::default()).unwrap();
+        assert!(back.is_compressed());
+        assert_eq!(back.records, plain.records);
+        assert_eq!(back.tail, plain.tail, "EVLRs follow");
+        let again = back.with_compression(false).unwrap();
+        let (bytes, _) = write_las(&again).unwrap();
+        assert!(
+            bytes == make_las(minor, format, 2, 500, false),
+            "1.{minor} format {format}"
+        );
+    }
+}
+
+#[test]
+fn removing_points_moves_the_evlr_offset() {
+    let data = make_las(4, 7, 0, 30, false);
+    let mut cloud = read_las(&data, &ReadLimits::default()).unwrap();
+    let keep: Vec<bool> = (0..30).map(|i| i < 20).collect();
+    cloud.retain(&keep);
+    let (out, _) = write_las(&cloud).unwrap();
+    let back = read_las(&out, &ReadLimits::default()).unwrap();
+    let start = u64_at(&out, OFF_EVLR_START) as usize;
+    assert_eq!(&out[start + 2..start + 10], b"evlrtest");
+    assert_eq!(back.tail, cloud.tail);
+}

@@ -70,6 +70,7 @@ pub fn write_las(cloud: &LasCloud) -> Result<(Vec<u8>, QuantisationReport), LasE
         None => {
             let mut out = prefix;
             out.extend_from_slice(&records);
+            shift_tail_offsets(&mut out, h, cloud.tail_start);
             out.extend_from_slice(&cloud.tail);
             out
         }
@@ -84,6 +85,29 @@ pub fn write_las(cloud: &LasCloud) -> Result<(Vec<u8>, QuantisationReport), LasE
         }
     };
     Ok((out, report))
+}
+
+/// Header offsets that point into the tail (LAS 1.4's EVLRs, LAS 1.3+'s
+/// internal waveform packets) follow it to where it now starts (`out.len()`).
+fn shift_tail_offsets(out: &mut [u8], h: &LasHeader, old_start: u64) {
+    let new_start = out.len() as u64;
+    if new_start == old_start {
+        return;
+    }
+    let mut fields = Vec::new();
+    if h.version.1 >= 3 {
+        fields.push(OFF_WAVEFORM_START);
+    }
+    if h.version.1 >= 4 && h.evlr_count > 0 {
+        fields.push(OFF_EVLR_START);
+    }
+    for at in fields {
+        let v = u64_at(out, at);
+        if v >= old_start && v != 0 {
+            let moved = v - old_start + new_start;
+            out[at..at + 8].copy_from_slice(&moved.to_le_bytes());
+        }
+    }
 }
 
 fn compress(prefix: Vec<u8>, payload: &[u8], records: &[u8]) -> Result<Vec<u8>, LasError> {
