@@ -9,10 +9,10 @@ use crate::files::{CliError, read_cloud};
 
 #[derive(Args)]
 pub struct EvalArgs {
-    /// The filtered (or any predicted) cloud, PLY.
+    /// The filtered (or any predicted) cloud: PLY, LAS, LAZ or PCD.
     #[arg(long, env = "HYBRIDPF_EVAL_FILTERED")]
     pub filtered: PathBuf,
-    /// The clean reference cloud at the same resolution, PLY.
+    /// The clean reference cloud at the same resolution (any format read).
     #[arg(long, env = "HYBRIDPF_EVAL_CLEAN")]
     pub clean: PathBuf,
     /// The ground-truth mesh (OFF, PLY or OBJ) for P2M.
@@ -29,15 +29,17 @@ pub fn run(args: EvalArgs) -> Result<(), CliError> {
         max_points: usize::MAX,
         ..ReadLimits::default()
     };
-    let filtered = read_cloud(&args.filtered, &limits)?;
-    let clean = read_cloud(&args.clean, &limits)?;
-    let cd = chamfer_distance(&filtered.positions, &clean.positions)
+    let filtered = read_cloud(&args.filtered, &limits, None)?;
+    let clean = read_cloud(&args.clean, &limits, None)?;
+    let cd = chamfer_distance(filtered.positions(), clean.positions())
         .expect("both clouds are non-empty")
         * 1e4;
     let p2m = match &args.mesh {
         Some(path) => {
             let mesh = TriangleMesh::load(path)?;
-            Some(point_to_mesh(&filtered.positions, &mesh).expect("non-empty cloud and mesh") * 1e4)
+            Some(
+                point_to_mesh(filtered.positions(), &mesh).expect("non-empty cloud and mesh") * 1e4,
+            )
         }
         None => None,
     };
@@ -45,8 +47,8 @@ pub fn run(args: EvalArgs) -> Result<(), CliError> {
         let value = serde_json::json!({
             "cd_x1e4": cd,
             "p2m_x1e4": p2m,
-            "filtered_points": filtered.len(),
-            "clean_points": clean.len(),
+            "filtered_points": filtered.positions().len(),
+            "clean_points": clean.positions().len(),
         });
         println!("{value}");
     } else {

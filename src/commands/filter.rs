@@ -6,18 +6,25 @@ use hybridpf_engine::{
     BackendKind, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, StepRule, filter_positions,
 };
 use hybridpf_model::StepSchedule;
-use hybridpf_pointcloud::Encoding;
 use hybridpf_pointcloud::ply::ReadLimits;
+use hybridpf_pointcloud::{Encoding, Format as CloudFormat};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::files::{CliError, read_cloud, write_cloud};
+use crate::files::{CliError, parse_format, read_cloud, write_cloud};
 
 #[derive(Args)]
 pub struct FilterArgs {
-    /// Input PLY file.
+    /// Input cloud: PLY, LAS, LAZ or PCD (told by its bytes, or --input-format).
     pub input: PathBuf,
-    /// Output PLY file (same encoding, properties and order as the input unless --format is given).
+    /// Output cloud, in the input's format, properties and order (LAS and
+    /// LAZ convert into each other by the extension or --output-format).
     pub output: PathBuf,
+    /// The input's format where its bytes do not show it: ply, las, laz or pcd.
+    #[arg(long, env = "HYBRIDPF_INPUT_FORMAT", value_parser = parse_format)]
+    pub input_format: Option<CloudFormat>,
+    /// The output's format (default: the output extension's, else the input's).
+    #[arg(long, env = "HYBRIDPF_OUTPUT_FORMAT", value_parser = parse_format)]
+    pub output_format: Option<CloudFormat>,
     /// Step size α of x ← x + α·s(x), or `auto` to pick it from the estimated noise level.
     #[arg(long, env = "HYBRIDPF_ALPHA", default_value = "auto")]
     pub alpha: Alpha,
@@ -40,7 +47,7 @@ pub struct FilterArgs {
     /// Patches per network batch.
     #[arg(long, env = "HYBRIDPF_BATCH", default_value_t = 16)]
     pub batch: usize,
-    /// Output encoding; defaults to the input's.
+    /// PLY output encoding; defaults to the input's.
     #[arg(long, env = "HYBRIDPF_FORMAT", value_enum)]
     pub format: Option<Format>,
     /// Largest accepted input, in points.
@@ -127,7 +134,7 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
         max_points: args.max_points,
         ..ReadLimits::default()
     };
-    let mut cloud = read_cloud(&args.input, &limits)?;
+    let mut cloud = read_cloud(&args.input, &limits, args.input_format)?;
     let config = PatchConfig {
         patch_size: args.patch_size,
         coverage: args.coverage,
@@ -172,9 +179,9 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
             .expect("static template")
             .progress_chars("=> "),
     );
-    bar.set_message(format!("{} points", cloud.len()));
+    bar.set_message(format!("{} points", cloud.positions().len()));
     let (filtered, planned) = filter_positions(
-        &cloud.positions,
+        cloud.positions(),
         &config,
         denoiser.as_mut(),
         &rule,
@@ -198,6 +205,23 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
             planned.iterations
         );
     }
-    cloud.positions = filtered;
-    write_cloud(&args.output, &cloud, args.format.map(Encoding::from))
+    let skipped = cloud.point_count() - filtered.len();
+    if skipped > 0 {
+        eprintln!("{skipped} points without finite coordinates were kept as they were");
+    }
+    cloud.set_positions(filtered);
+    let report = write_cloud(
+        &args.output,
+        &cloud,
+        args.output_format,
+        args.format.map(Encoding::from),
+    )?;
+    if let Some(q) = report.filter(|q| q.unmovable > 0) {
+        eprintln!(
+            "{} of {} points moved by less than half the file's scale and kept their coordinates",
+            q.unmovable,
+            cloud.point_count()
+        );
+    }
+    Ok(())
 }

@@ -8,9 +8,9 @@ use crate::files::{CliError, read_cloud, write_cloud};
 
 #[derive(Args)]
 pub struct NoiseArgs {
-    /// Input PLY cloud.
+    /// Input cloud (PLY, LAS, LAZ or PCD).
     pub input: PathBuf,
-    /// Output PLY cloud (same layout; only positions change).
+    /// Output cloud, same format and layout; only positions change.
     pub output: PathBuf,
     /// Noise model: gaussian, nonisotropic, uniform or laplace.
     #[arg(long, env = "HYBRIDPF_NOISE_KIND", default_value = "gaussian")]
@@ -34,7 +34,8 @@ pub fn run(args: NoiseArgs) -> Result<(), CliError> {
         max_points: usize::MAX,
         ..ReadLimits::default()
     };
-    let mut cloud = read_cloud(&args.input, &limits)?;
-    cloud.positions = add_noise(&cloud.positions, args.kind, args.level, args.seed);
-    write_cloud(&args.output, &cloud, None)
+    let mut cloud = read_cloud(&args.input, &limits, None)?;
+    let noisy = add_noise(cloud.positions(), args.kind, args.level, args.seed);
+    cloud.set_positions(noisy);
+    write_cloud(&args.output, &cloud, None, None).map(|_| ())
 }

@@ -70,22 +70,23 @@ pub fn run(args: RenderArgs) -> Result<(), CliError> {
         max_header_bytes: 1 << 20,
         max_points: 50_000_000,
     };
-    let input = read_cloud(&args.input, &limits)?;
+    let input = read_cloud(&args.input, &limits, None)?;
     let view = View {
         azimuth_deg: args.azimuth,
         elevation_deg: args.elevation,
     };
     let image = match &args.compare {
         None => {
-            let camera = Camera::framing(&[&input.positions], view, w, h)
+            let camera = Camera::framing(&[input.positions()], view, w, h)
                 .ok_or_else(|| CliError::Usage("the cloud is empty".into()))?;
             let px = args
                 .point_size
-                .unwrap_or_else(|| auto_point_px(input.len(), w, h));
+                .unwrap_or_else(|| auto_point_px(input.positions().len(), w, h));
             // One cloud: coloured by height along the view's up axis.
-            let (lo, hi) = input.bounds().expect("non-empty");
+            let (lo, hi) =
+                hybridpf_pointcloud::cloud::bounds(input.positions()).expect("non-empty");
             let span = (hi[2] - lo[2]).max(1e-12);
-            let pts = &input.positions;
+            let pts = input.positions();
             render_panel(
                 pts,
                 |i| args.colormap.at(0.15 + 0.7 * (pts[i][2] - lo[2]) / span),
@@ -97,17 +98,17 @@ pub fn run(args: RenderArgs) -> Result<(), CliError> {
             )
         }
         Some(path) => {
-            let filtered = read_cloud(path, &limits)?;
-            if filtered.len() != input.len() {
+            let filtered = read_cloud(path, &limits, None)?;
+            if filtered.positions().len() != input.positions().len() {
                 return Err(CliError::Usage(format!(
                     "{} has {} points and {} has {}: --compare needs the same points in the same order",
                     args.input.display(),
-                    input.len(),
+                    input.positions().len(),
                     path.display(),
-                    filtered.len()
+                    filtered.positions().len()
                 )));
             }
-            compare(&input.positions, &filtered.positions, &args, view, w, h)?
+            compare(input.positions(), filtered.positions(), &args, view, w, h)?
         }
     };
     let bytes = image.encode_png().map_err(CliError::Pipeline)?;

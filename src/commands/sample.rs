@@ -4,7 +4,7 @@ use clap::{Args, ValueEnum};
 use hybridpf_pointcloud::sampling::{sample_blue_noise, sample_uniform};
 use hybridpf_pointcloud::{PointCloud, TriangleMesh};
 
-use crate::files::{CliError, write_cloud};
+use crate::files::{CliError, write_ply_file};
 
 #[derive(Args)]
 pub struct SampleArgs {
@@ -46,5 +46,5 @@ pub fn run(args: SampleArgs) -> Result<(), CliError> {
             args.mesh.display()
         )));
     }
-    write_cloud(&args.output, &PointCloud::from_positions(points), None)
+    write_ply_file(&args.output, &PointCloud::from_positions(points))
 }

@@ -2,7 +2,7 @@
 //! code (the table in docs/design.md), with an exhaustive match.
 
 use hybridpf_engine::EngineError;
-use hybridpf_pointcloud::ply::PlyError;
+use hybridpf_pointcloud::FormatError;
 use thiserror::Error;
 
 #[derive(Debug, Error, Clone, PartialEq)]
@@ -84,25 +84,14 @@ impl From<EngineError> for ServiceError {
     }
 }
 
-impl From<PlyError> for ServiceError {
-    fn from(e: PlyError) -> Self {
-        match e {
-            PlyError::NotPly => {
-                ServiceError::UnsupportedFormat("the body is not a PLY file".into())
-            }
-            PlyError::TooLarge { .. }
-            | PlyError::HeaderTooLarge { .. }
-            | PlyError::TooManyPoints { .. } => ServiceError::TooLarge(e.to_string()),
-            PlyError::UnterminatedHeader { .. }
-            | PlyError::Header { .. }
-            | PlyError::DeclaredSizeExceedsBody { .. }
-            | PlyError::Truncated { .. }
-            | PlyError::Value { .. }
-            | PlyError::TrailingData { .. }
-            | PlyError::NoVertexElement
-            | PlyError::MissingPosition(_)
-            | PlyError::EmptyCloud
-            | PlyError::NonFinite { .. } => ServiceError::Malformed(e.to_string()),
+impl From<FormatError> for ServiceError {
+    fn from(e: FormatError) -> Self {
+        if e.is_too_large() {
+            ServiceError::TooLarge(e.to_string())
+        } else if e.is_unsupported_format() {
+            ServiceError::UnsupportedFormat(e.to_string())
+        } else {
+            ServiceError::Malformed(e.to_string())
         }
     }
 }

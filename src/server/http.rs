@@ -10,7 +10,8 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use http_body_util::BodyExt;
-use hybridpf_pointcloud::ply::{ReadLimits, read_ply, write_ply};
+use hybridpf_pointcloud::ply::ReadLimits;
+use hybridpf_pointcloud::{CloudFile, Format};
 use tracing::{Instrument, info, info_span, warn};
 
 use super::errors::ServiceError;
@@ -154,9 +155,10 @@ async fn read_body(body: Body, headers: &HeaderMap, limit: usize) -> Result<Vec<
     Ok(out)
 }
 
-fn check_content_type(headers: &HeaderMap) -> Result<(), ServiceError> {
+/// The format the request's Content-Type names (`None`: the body decides).
+fn declared_format(headers: &HeaderMap) -> Result<Option<Format>, ServiceError> {
     let Some(ct) = headers.get(header::CONTENT_TYPE) else {
-        return Ok(());
+        return Ok(None);
     };
     let ct = ct
         .to_str()
@@ -166,12 +168,12 @@ fn check_content_type(headers: &HeaderMap) -> Result<(), ServiceError> {
         .unwrap_or("")
         .trim()
         .to_ascii_lowercase();
-    match ct.as_str() {
-        "" | "application/octet-stream" | "application/ply" | "text/plain" | "model/ply" => Ok(()),
-        other => Err(ServiceError::UnsupportedFormat(format!(
-            "content type '{other}' is not PLY (use application/octet-stream)"
-        ))),
-    }
+    Format::from_media_type(&ct).map_err(|()| {
+        ServiceError::UnsupportedFormat(format!(
+            "content type '{ct}' is not a point cloud we read: use application/octet-stream, {}",
+            Format::ALL.map(|f| f.media_type()).join(", ")
+        ))
+    })
 }
 
 async fn filter(
@@ -189,7 +191,13 @@ async fn filter(
     async move {
         let started = Instant::now();
         match handle_filter(&state, query.as_deref(), &headers, body).await {
-            Ok((bytes, points, t)) => {
+            Ok(Filtered {
+                bytes,
+                points,
+                timings: t,
+                media_type,
+                unmovable,
+            }) => {
                 state.engine.metrics.record_request("http", "ok");
                 info!(
                     points,
@@ -198,10 +206,10 @@ async fn filter(
                 );
                 let mut resp = Response::new(Body::from(bytes));
                 let h = resp.headers_mut();
-                h.insert(
-                    header::CONTENT_TYPE,
-                    HeaderValue::from_static("application/octet-stream"),
-                );
+                h.insert(header::CONTENT_TYPE, HeaderValue::from_static(media_type));
+                if let Some(n) = unmovable {
+                    h.insert("x-unmovable-points", HeaderValue::from(n));
+                }
                 for (name, value) in [
                     ("x-queue-time", format!("{:.6}", t.queue)),
                     ("x-inference-time", format!("{:.6}", t.inference)),
@@ -234,13 +242,23 @@ async fn filter(
     .await
 }
 
+struct Filtered {
+    bytes: Vec<u8>,
+    points: usize,
+    timings: hybridpf_engine::Timings,
+    /// The request's own media type, or application/octet-stream where it named none.
+    media_type: &'static str,
+    /// LAS/LAZ: points whose move was under half the file's scale.
+    unmovable: Option<usize>,
+}
+
 async fn handle_filter(
     state: &Arc<AppState>,
     query: Option<&str>,
     headers: &HeaderMap,
     body: Body,
-) -> Result<(Vec<u8>, usize, hybridpf_engine::Timings), ServiceError> {
-    check_content_type(headers)?;
+) -> Result<Filtered, ServiceError> {
+    let declared = declared_format(headers)?;
     let options = parse_query(query)?;
     let bytes = read_body(body, headers, state.limits.max_body_bytes).await?;
     let limits = ReadLimits {
@@ -248,15 +266,21 @@ async fn handle_filter(
         max_header_bytes: state.limits.max_header_bytes,
         max_points: state.limits.max_points,
     };
-    let mut cloud = tokio::task::spawn_blocking(move || read_ply(&bytes, &limits))
+    let mut cloud = tokio::task::spawn_blocking(move || CloudFile::read(&bytes, &limits, declared))
         .await
         .map_err(|e| ServiceError::Internal(e.to_string()))??;
-    let points = cloud.len();
-    let positions = std::mem::take(&mut cloud.positions);
+    let points = cloud.point_count();
+    let positions = cloud.take_positions();
     let (filtered, timings) = state.filter(positions, options).await?;
-    cloud.positions = filtered;
-    let encoded = tokio::task::spawn_blocking(move || write_ply(&cloud, None))
+    cloud.set_positions(filtered);
+    let written = tokio::task::spawn_blocking(move || cloud.write(None, None))
         .await
-        .map_err(|e| ServiceError::Internal(e.to_string()))?;
-    Ok((encoded, points, timings))
+        .map_err(|e| ServiceError::Internal(e.to_string()))??;
+    Ok(Filtered {
+        bytes: written.bytes,
+        points,
+        timings,
+        media_type: declared.map_or("application/octet-stream", |f| f.media_type()),
+        unmovable: written.quantisation.map(|q| q.unmovable),
+    })
 }

@@ -109,6 +109,24 @@ impl PcdCloud {
         self.fields.iter().map(|f| f.size * f.count).sum()
     }
 
+    /// The raw record of `row` for binary and binary_compressed bodies
+    /// (`None` for ascii).
+    pub fn record(&self, row: usize) -> Option<&[u8]> {
+        let ps = self.point_size();
+        match &self.body {
+            Body::Records(r) => r.get(row * ps..(row + 1) * ps),
+            Body::Ascii { .. } => None,
+        }
+    }
+
+    /// The text of `row` in an ascii body, line ending included.
+    pub fn ascii_row(&self, row: usize) -> Option<&[u8]> {
+        match &self.body {
+            Body::Ascii { text, lines } => lines.get(row).map(|&(s, e)| &text[s..e]),
+            Body::Records(_) => None,
+        }
+    }
+
     pub fn field(&self, name: &str) -> Option<&PcdField> {
         self.fields.iter().find(|f| f.name == name)
     }
