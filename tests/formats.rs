@@ -358,3 +358,233 @@ fn organized_pcd_keeps_its_grid_and_missing_returns() {
         assert_ne!(a.positions, b.positions, "{name}: the points were filtered");
     }
 }
+
+/// A Fibonacci sphere of radius 10 m with `strays` points far off it, last.
+fn sphere_with_strays(n: usize, strays: usize) -> Vec<[f64; 3]> {
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    let mut pts: Vec<[f64; 3]> = (0..n)
+        .map(|i| {
+            let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+            let r = (1.0 - z * z).sqrt();
+            let t = golden * i as f64;
+            [10.0 * r * t.cos(), 10.0 * r * t.sin(), 10.0 * z]
+        })
+        .collect();
+    for i in 0..strays {
+        let a = i as f64 * 2.399;
+        pts.push([
+            25.0 * a.cos(),
+            25.0 * a.sin(),
+            -20.0 + 40.0 * i as f64 / strays as f64,
+        ]);
+    }
+    pts
+}
+
+#[test]
+fn outliers_are_classified_or_removed_in_las_ply_and_pcd() {
+    let dir = tempfile::tempdir().unwrap();
+    // LAS: the fixture with its last 15 points moved far off the surface.
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    let CloudFile::Las(mut las) =
+        read(&std::fs::read(root.join("las/laspy_1.4_fmt6.las")).unwrap())
+    else {
+        panic!("LAS")
+    };
+    let n = las.len();
+    for i in n - 15..n {
+        let t = i as f64;
+        las.positions[i] = [
+            500_123.0 + 40.0 * t.cos(),
+            4_000_456.0 + 40.0 * t.sin(),
+            120.0,
+        ];
+    }
+    let strays_las = dir.path().join("strays.las");
+    std::fs::write(
+        &strays_las,
+        hybridpf_pointcloud::las::write_las(&las).unwrap().0,
+    )
+    .unwrap();
+    let las = read(&std::fs::read(&strays_las).unwrap());
+    let CloudFile::Las(las) = las else { panic!() };
+
+    let classified = dir.path().join("classified.las");
+    let out = bin()
+        .arg("filter")
+        .arg(&strays_las)
+        .arg(&classified)
+        .args(["--outliers", "classify"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let CloudFile::Las(c) = read(&std::fs::read(&classified).unwrap()) else {
+        panic!()
+    };
+    let flagged: Vec<usize> = (0..n).filter(|&i| c.classification(i) == 7).collect();
+    assert!(
+        flagged.iter().filter(|&&i| i >= n - 15).count() == 15,
+        "every stray classified 7"
+    );
+    assert!(flagged.len() <= 15 + 15, "{} flagged", flagged.len());
+    for i in n - 15..n {
+        assert_eq!(
+            c.record(i)[..12],
+            las.record(i)[..12],
+            "strays stay where they are"
+        );
+    }
+
+    let removed = dir.path().join("removed.laz");
+    let out = bin()
+        .arg("filter")
+        .arg(&strays_las)
+        .arg(&removed)
+        .args(["--outliers", "remove"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let CloudFile::Las(r) = read(&std::fs::read(&removed).unwrap()) else {
+        panic!()
+    };
+    assert_eq!(r.len(), n - flagged.len());
+    assert_eq!(r.header.point_count as usize, r.len());
+    assert!(
+        r.positions.iter().all(|p| (p[0] - 500_123.0).abs() < 20.0),
+        "no stray left"
+    );
+
+    // PLY: a `classification` property appears; `--emit displacement` adds the moves.
+    let ply = dir.path().join("strays.ply");
+    let cloud = PointCloud::from_positions(sphere_with_strays(3000, 30));
+    std::fs::write(&ply, hybridpf_pointcloud::ply::write_ply(&cloud, None)).unwrap();
+    let out_ply = dir.path().join("out.ply");
+    let out = bin()
+        .arg("filter")
+        .arg(&ply)
+        .arg(&out_ply)
+        .args([
+            "--outliers",
+            "classify",
+            "--outlier-class",
+            "18",
+            "--emit",
+            "displacement",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let CloudFile::Ply(p) = read(&std::fs::read(&out_ply).unwrap()) else {
+        panic!()
+    };
+    let class = p.vertex().property("classification").unwrap();
+    let moved = p.vertex().property("displacement").unwrap();
+    for i in 3000..3030 {
+        assert_eq!(class.scalar_f64(i), Some(18.0));
+        assert_eq!(moved.scalar_f64(i), Some(0.0));
+    }
+    let shown: f64 = (0..3000).map(|i| moved.scalar_f64(i).unwrap()).sum();
+    let real: f64 = (0..3000)
+        .map(|i| hybridpf_pointcloud::cloud::dist2(&p.positions[i], &cloud.positions[i]).sqrt())
+        .sum();
+    assert!(
+        (shown - real).abs() < 1e-3 * real.max(1.0),
+        "{shown} vs {real}"
+    );
+
+    // Organized PCD: removal keeps the grid, the outliers become NaN.
+    let pcd = root.join("pcd/pcl_organized_binary.pcd");
+    let CloudFile::Pcd(mut grid) = read(&std::fs::read(&pcd).unwrap()) else {
+        panic!()
+    };
+    let finite = grid.positions.len();
+    for k in 0..5 {
+        grid.positions[k * 50] = [100.0 + k as f64, -100.0, 50.0];
+    }
+    let strays_pcd = dir.path().join("grid.pcd");
+    std::fs::write(&strays_pcd, hybridpf_pointcloud::pcd::write_pcd(&grid)).unwrap();
+    let out_pcd = dir.path().join("grid-out.pcd");
+    let out = bin()
+        .arg("filter")
+        .arg(&strays_pcd)
+        .arg(&out_pcd)
+        .args(["--outliers", "remove"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let CloudFile::Pcd(g) = read(&std::fs::read(&out_pcd).unwrap()) else {
+        panic!()
+    };
+    assert_eq!((g.width, g.height, g.len()), (60, 8, 480));
+    assert!(g.positions.len() <= finite - 5);
+    for k in 0..5 {
+        assert!(
+            !g.position_rows.contains(&grid.position_rows[k * 50]),
+            "stray {k} is NaN now"
+        );
+    }
+}
+
+#[test]
+fn outliers_and_displacement_over_http() {
+    let s = start();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let cloud = PointCloud::from_positions(sphere_with_strays(2000, 20));
+    let body = hybridpf_pointcloud::ply::write_ply(&cloud, None);
+    rt.block_on(async {
+        let url = format!("{}/filter?outliers=remove&emit=displacement", s.http);
+        let (status, headers, out) = post(&url, body.clone(), "application/ply").await;
+        assert_eq!(status, 200, "{}", String::from_utf8_lossy(&out));
+        let found: usize = headers["x-outliers"].to_str().unwrap().parse().unwrap();
+        assert!((20..=30).contains(&found), "{found}");
+        assert_eq!(
+            headers["x-removed-points"].to_str().unwrap(),
+            found.to_string()
+        );
+        let CloudFile::Ply(p) = read(&out) else {
+            panic!()
+        };
+        assert_eq!(p.len(), 2020 - found);
+        assert!(p.vertex().property("displacement").is_some());
+        assert!(
+            p.positions
+                .iter()
+                .all(|q| q.iter().map(|c| c * c).sum::<f64>().sqrt() < 12.0)
+        );
+        for bad in [
+            "outliers=drop",
+            "outlier_k=0",
+            "outlier_multiplier=-1",
+            "outlier_class=300",
+            "emit=normals",
+        ] {
+            let (status, _, _) = post(
+                &format!("{}/filter?{bad}", s.http),
+                body.clone(),
+                "application/ply",
+            )
+            .await;
+            assert_eq!(status, 400, "{bad}");
+        }
+    });
+}

@@ -505,8 +505,8 @@ async fn grpc_unary_stream_and_chunked() {
             frame_id: "big".into(),
             cloud: Some(header),
             options: Some(pb::FilterOptions {
-                alpha: None,
                 iterations: Some(0),
+                ..Default::default()
             }),
             timings: None,
         })),
@@ -535,6 +535,105 @@ async fn grpc_unary_stream_and_chunked() {
         data, payload,
         "iterations 0 returns every byte unchanged, in order"
     );
+}
+
+/// Outlier removal and classification and the displacement attribute over gRPC.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn grpc_outliers_and_displacement() {
+    let s = start(&[]);
+    let mut client = DenoiserClient::connect(s.grpc.clone()).await.unwrap();
+    // A lattice sphere and 10 strays far off it (the last points), with an intensity each.
+    let (n, strays) = (1500usize, 10usize);
+    let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+    let mut positions = Vec::new();
+    for i in 0..n + strays {
+        let p = if i < n {
+            let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+            let r = (1.0 - z * z).sqrt();
+            let t = golden * i as f64;
+            [r * t.cos(), r * t.sin(), z]
+        } else {
+            let a = i as f64;
+            [3.0 * a.cos(), 3.0 * a.sin(), 0.5]
+        };
+        for c in p {
+            positions.extend_from_slice(&(c as f32).to_le_bytes());
+        }
+    }
+    let intensity: Vec<u8> = (0..n + strays)
+        .flat_map(|i| (i as u16).to_le_bytes())
+        .collect();
+    let cloud = pb::Cloud {
+        num_points: (n + strays) as u32,
+        positions,
+        positions_f64: false,
+        attributes: vec![pb::Attribute {
+            name: "intensity".into(),
+            r#type: pb::ScalarType::Uint16 as i32,
+            components: 1,
+            data: intensity,
+        }],
+    };
+    let request = |action: pb::OutlierAction, emit: bool| pb::FilterRequest {
+        frame_id: "o".into(),
+        cloud: Some(cloud.clone()),
+        options: Some(pb::FilterOptions {
+            outliers: action as i32,
+            emit_displacement: emit,
+            ..Default::default()
+        }),
+    };
+    let out = client
+        .filter(request(pb::OutlierAction::Remove, true))
+        .await
+        .unwrap()
+        .into_inner()
+        .cloud
+        .unwrap();
+    let kept = out.num_points as usize;
+    assert!(kept <= n && kept >= n - 10, "{kept} kept");
+    assert_eq!(out.positions.len(), kept * 12);
+    let intensity = &out.attributes[0];
+    assert_eq!(intensity.data.len(), kept * 2);
+    let last = u16::from_le_bytes(intensity.data[kept * 2 - 2..].try_into().unwrap());
+    assert!((last as usize) < n, "the strays' values went with them");
+    let moved = out
+        .attributes
+        .iter()
+        .find(|a| a.name == "displacement")
+        .unwrap();
+    assert_eq!(moved.data.len(), kept * 4);
+
+    let out = client
+        .filter(request(pb::OutlierAction::Classify, false))
+        .await
+        .unwrap()
+        .into_inner()
+        .cloud
+        .unwrap();
+    assert_eq!(out.num_points as usize, n + strays);
+    let class = out
+        .attributes
+        .iter()
+        .find(|a| a.name == "classification")
+        .unwrap();
+    assert!(class.data[n..].iter().all(|&c| c == 7));
+    assert_eq!(
+        out.positions[n * 12..],
+        cloud.positions[n * 12..],
+        "strays unmoved"
+    );
+
+    let bad = pb::FilterRequest {
+        options: Some(pb::FilterOptions {
+            outlier_k: Some(0),
+            outliers: 3,
+            ..Default::default()
+        }),
+        ..request(pb::OutlierAction::Remove, false)
+    };
+    let err = client.filter(bad).await.unwrap_err();
+    assert_eq!(err.code(), tonic::Code::InvalidArgument);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -6,6 +6,9 @@ use hybridpf_engine::{
     BackendKind, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, StepRule, filter_positions,
 };
 use hybridpf_model::StepSchedule;
+use hybridpf_pointcloud::outliers::{
+    NOISE_CLASS, OutlierAction, OutlierOptions, StatisticalOutliers, inliers,
+};
 use hybridpf_pointcloud::ply::ReadLimits;
 use hybridpf_pointcloud::{Encoding, Format as CloudFormat};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -50,6 +53,25 @@ pub struct FilterArgs {
     /// PLY output encoding; defaults to the input's.
     #[arg(long, env = "HYBRIDPF_FORMAT", value_enum)]
     pub format: Option<Format>,
+    /// Outliers (a statistical test on the input, run before denoising so
+    /// that strays do not drag their neighbours): keep (no test), classify
+    /// (leave them, mark them with --outlier-class) or remove.
+    #[arg(long, env = "HYBRIDPF_OUTLIERS", value_parser = parse_outlier_action, default_value = "keep")]
+    pub outliers: OutlierAction,
+    /// Outlier test: neighbours per point.
+    #[arg(long, env = "HYBRIDPF_OUTLIER_K", default_value_t = StatisticalOutliers::default().k)]
+    pub outlier_k: usize,
+    /// Outlier test: robust spreads (1.4826 × MAD) beyond the median mean distance.
+    #[arg(long, env = "HYBRIDPF_OUTLIER_MULTIPLIER", default_value_t = StatisticalOutliers::default().multiplier)]
+    pub outlier_multiplier: f64,
+    /// Class code written for outliers (LAS classification; a `classification`
+    /// property in PLY/PCD). 7 is ASPRS "low noise"; LAS 1.4 formats 6–10 also take 18 ("high noise").
+    #[arg(long, env = "HYBRIDPF_OUTLIER_CLASS", default_value_t = NOISE_CLASS)]
+    pub outlier_class: u8,
+    /// Extra per-point output: `displacement`, the length of each point's move
+    /// (PLY/PCD property, LAS extra bytes).
+    #[arg(long, env = "HYBRIDPF_EMIT", value_parser = ["displacement"])]
+    pub emit: Option<String>,
     /// Largest accepted input, in points.
     #[arg(long, env = "HYBRIDPF_MAX_POINTS", default_value_t = 20_000_000)]
     pub max_points: usize,
@@ -123,6 +145,32 @@ impl From<Format> for Encoding {
     }
 }
 
+fn parse_outlier_action(s: &str) -> Result<OutlierAction, String> {
+    OutlierAction::parse(s).ok_or_else(|| format!("'{s}' is not keep, classify or remove"))
+}
+
+impl FilterArgs {
+    fn outlier_options(&self) -> Result<OutlierOptions, CliError> {
+        if self.outlier_k == 0
+            || !(self.outlier_multiplier.is_finite() && self.outlier_multiplier >= 0.0)
+        {
+            return Err(CliError::Usage(
+                "--outlier-k must be positive and --outlier-multiplier a non-negative number"
+                    .into(),
+            ));
+        }
+        Ok(OutlierOptions {
+            action: self.outliers,
+            test: StatisticalOutliers {
+                k: self.outlier_k,
+                multiplier: self.outlier_multiplier,
+                ..StatisticalOutliers::default()
+            },
+            class: self.outlier_class,
+        })
+    }
+}
+
 pub fn run(args: FilterArgs) -> Result<(), CliError> {
     if args.patch_size == 0 || !(args.coverage.is_finite() && args.coverage > 0.0) {
         return Err(CliError::Usage(
@@ -134,7 +182,15 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
         max_points: args.max_points,
         ..ReadLimits::default()
     };
+    let outlier_options = args.outlier_options()?;
     let mut cloud = read_cloud(&args.input, &limits, args.input_format)?;
+    let total = cloud.point_count();
+    let original = cloud.take_positions();
+    let flags = outlier_options.flag(&original);
+    let to_filter = match &flags {
+        Some(f) => inliers(&original, f),
+        None => original.clone(),
+    };
     let config = PatchConfig {
         patch_size: args.patch_size,
         coverage: args.coverage,
@@ -179,9 +235,9 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
             .expect("static template")
             .progress_chars("=> "),
     );
-    bar.set_message(format!("{} points", cloud.positions().len()));
+    bar.set_message(format!("{} points", to_filter.len()));
     let (filtered, planned) = filter_positions(
-        cloud.positions(),
+        &to_filter,
         &config,
         denoiser.as_mut(),
         &rule,
@@ -205,11 +261,36 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
             planned.iterations
         );
     }
-    let skipped = cloud.point_count() - filtered.len();
+    let skipped = total - original.len();
     if skipped > 0 {
         eprintln!("{skipped} points without finite coordinates were kept as they were");
     }
-    cloud.set_positions(filtered);
+    let report = cloud
+        .apply_filtered(
+            &original,
+            flags.as_deref(),
+            filtered,
+            &outlier_options,
+            args.emit.is_some(),
+        )
+        .map_err(|source| CliError::Format {
+            path: args.output.clone(),
+            source,
+        })?;
+    match outlier_options.action {
+        OutlierAction::Keep => {}
+        OutlierAction::Classify => eprintln!(
+            "outliers: {} of {} points classified {} (left in place, not filtered)",
+            report.outliers,
+            original.len(),
+            outlier_options.class
+        ),
+        OutlierAction::Remove => eprintln!(
+            "outliers: {} of {} points removed",
+            report.removed,
+            original.len()
+        ),
+    }
     let report = write_cloud(
         &args.output,
         &cloud,

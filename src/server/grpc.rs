@@ -11,6 +11,9 @@ use tokio_stream::wrappers::TcpListenerStream;
 use tonic::{Request, Response, Status, Streaming};
 use tracing::{Instrument, info, info_span};
 
+use hybridpf_pointcloud::cloud::dist2;
+use hybridpf_pointcloud::outliers::{OutlierAction, OutlierOptions, inliers, merge_inliers};
+
 use super::errors::ServiceError;
 use super::state::{AppState, FilterOptions};
 
@@ -134,6 +137,94 @@ fn options(o: Option<&pb::FilterOptions>) -> FilterOptions {
     }
 }
 
+/// The outlier and displacement options of a request, validated.
+fn file_options(o: Option<&pb::FilterOptions>) -> Result<(OutlierOptions, bool), ServiceError> {
+    let mut out = OutlierOptions::default();
+    let Some(o) = o else {
+        return Ok((out, false));
+    };
+    out.action = match pb::OutlierAction::try_from(o.outliers) {
+        Ok(pb::OutlierAction::Unspecified | pb::OutlierAction::Keep) => OutlierAction::Keep,
+        Ok(pb::OutlierAction::Classify) => OutlierAction::Classify,
+        Ok(pb::OutlierAction::Remove) => OutlierAction::Remove,
+        Err(_) => {
+            return Err(ServiceError::Malformed(format!(
+                "outliers {} is not an OutlierAction",
+                o.outliers
+            )));
+        }
+    };
+    if let Some(k) = o.outlier_k {
+        if !(1..=64).contains(&k) {
+            return Err(ServiceError::Malformed(format!(
+                "outlier_k {k} is not 1 to 64"
+            )));
+        }
+        out.test.k = k as usize;
+    }
+    if let Some(m) = o.outlier_multiplier {
+        if !(m.is_finite() && m >= 0.0) {
+            return Err(ServiceError::Malformed(format!(
+                "outlier_multiplier {m} is not a non-negative number"
+            )));
+        }
+        out.test.multiplier = m as f64;
+    }
+    if let Some(c) = o.outlier_class {
+        out.class = u8::try_from(c)
+            .map_err(|_| ServiceError::Malformed(format!("outlier_class {c} is not 0 to 255")))?;
+    }
+    Ok((out, o.emit_displacement))
+}
+
+/// Classifies or removes the flagged points of a message cloud's attributes
+/// (positions are handled by the caller).
+fn apply_outliers(cloud: &mut pb::Cloud, flags: &[bool], options: &OutlierOptions) {
+    match options.action {
+        OutlierAction::Keep => {}
+        OutlierAction::Classify => {
+            let existing = cloud.attributes.iter_mut().find(|a| {
+                a.name == "classification"
+                    && a.r#type == pb::ScalarType::Uint8 as i32
+                    && a.components <= 1
+            });
+            match existing {
+                Some(a) => {
+                    let mut data = a.data.to_vec();
+                    for (i, _) in flags.iter().enumerate().filter(|(_, f)| **f) {
+                        data[i] = options.class;
+                    }
+                    a.data = data.into();
+                }
+                None => cloud.attributes.push(pb::Attribute {
+                    name: "classification".into(),
+                    r#type: pb::ScalarType::Uint8 as i32,
+                    components: 1,
+                    data: flags
+                        .iter()
+                        .map(|&f| if f { options.class } else { 0 })
+                        .collect::<Vec<u8>>()
+                        .into(),
+                }),
+            }
+        }
+        OutlierAction::Remove => {
+            for a in &mut cloud.attributes {
+                let width = a.data.len() / flags.len().max(1);
+                let kept: Vec<u8> = a
+                    .data
+                    .chunks_exact(width.max(1))
+                    .zip(flags)
+                    .filter(|(_, f)| !**f)
+                    .flat_map(|(c, _)| c.iter().copied())
+                    .collect();
+                a.data = kept.into();
+            }
+            cloud.num_points = flags.iter().filter(|f| !**f).count() as u32;
+        }
+    }
+}
+
 fn timings(t: &Timings) -> pb::Timings {
     pb::Timings {
         queue_seconds: t.queue,
@@ -156,11 +247,53 @@ impl DenoiserService {
             .cloud
             .ok_or_else(|| ServiceError::Malformed("the request has no cloud".into()))?;
         let points = decode_cloud(&cloud, state.limits.max_points)?;
-        let (filtered, t) = state.filter(points, options(req.options.as_ref())).await?;
-        let out = pb::Cloud {
-            positions: encode_positions(&filtered, cloud.positions_f64).into(),
-            ..cloud
+        let (outliers, displacement) = file_options(req.options.as_ref())?;
+        let (points, flags) = if outliers.action == OutlierAction::Keep {
+            (points, None)
+        } else {
+            tokio::task::spawn_blocking(move || {
+                let flags = outliers.flag(&points);
+                (points, flags)
+            })
+            .await
+            .map_err(|e| ServiceError::Internal(e.to_string()))?
         };
+        let to_filter = match &flags {
+            Some(f) => inliers(&points, f),
+            None => points.clone(),
+        };
+        let (filtered, t) = state
+            .filter(to_filter, options(req.options.as_ref()))
+            .await?;
+        let mut positions = match &flags {
+            Some(f) => {
+                let mut p = points.clone();
+                merge_inliers(&mut p, f, &filtered);
+                p
+            }
+            None => filtered,
+        };
+        let mut out = cloud;
+        if displacement {
+            let moved: Vec<u8> = positions
+                .iter()
+                .zip(&points)
+                .flat_map(|(a, b)| (dist2(a, b).sqrt() as f32).to_le_bytes())
+                .collect();
+            out.attributes.push(pb::Attribute {
+                name: "displacement".into(),
+                r#type: pb::ScalarType::Float32 as i32,
+                components: 1,
+                data: moved.into(),
+            });
+        }
+        if let Some(f) = &flags {
+            apply_outliers(&mut out, f, &outliers);
+            if outliers.action == OutlierAction::Remove {
+                positions = inliers(&positions, f);
+            }
+        }
+        out.positions = encode_positions(&positions, out.positions_f64).into();
         Ok(FilterResponse {
             frame_id: req.frame_id,
             cloud: Some(out),

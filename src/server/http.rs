@@ -10,8 +10,9 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use http_body_util::BodyExt;
+use hybridpf_pointcloud::outliers::{OutlierAction, OutlierOptions, inliers};
 use hybridpf_pointcloud::ply::ReadLimits;
-use hybridpf_pointcloud::{CloudFile, Format};
+use hybridpf_pointcloud::{CloudFile, FilterReport, Format};
 use tracing::{Instrument, info, info_span, warn};
 
 use super::errors::ServiceError;
@@ -99,8 +100,25 @@ async fn info_handler(State(state): State<Arc<AppState>>) -> Response {
     .into_response()
 }
 
-fn parse_query(query: Option<&str>) -> Result<FilterOptions, ServiceError> {
+/// What a request asks of the file besides denoising.
+#[derive(Clone, Copy, Debug, Default)]
+struct FileOptions {
+    outliers: OutlierOptions,
+    displacement: bool,
+}
+
+fn parse_query(query: Option<&str>) -> Result<(FilterOptions, FileOptions), ServiceError> {
     let mut options = FilterOptions::default();
+    let mut file = FileOptions::default();
+    let number = |key: &str, value: &str| -> Result<f64, ServiceError> {
+        value
+            .parse::<f64>()
+            .ok()
+            .filter(|v| v.is_finite() && *v >= 0.0)
+            .ok_or_else(|| {
+                ServiceError::Malformed(format!("{key} '{value}' is not a non-negative number"))
+            })
+    };
     for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
         let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
         match key {
@@ -119,6 +137,34 @@ fn parse_query(query: Option<&str>) -> Result<FilterOptions, ServiceError> {
                 })?);
             }
             "format" => {}
+            "outliers" => {
+                file.outliers.action = OutlierAction::parse(value).ok_or_else(|| {
+                    ServiceError::Malformed(format!(
+                        "outliers '{value}' is not keep, classify or remove"
+                    ))
+                })?;
+            }
+            "outlier_k" => {
+                let k = number(key, value)?;
+                if k < 1.0 || k > 64.0 || k.fract() != 0.0 {
+                    return Err(ServiceError::Malformed(format!(
+                        "outlier_k '{value}' is not a count from 1 to 64"
+                    )));
+                }
+                file.outliers.test.k = k as usize;
+            }
+            "outlier_multiplier" => file.outliers.test.multiplier = number(key, value)?,
+            "outlier_class" => {
+                file.outliers.class = value.parse().map_err(|_| {
+                    ServiceError::Malformed(format!("outlier_class '{value}' is not 0–255"))
+                })?;
+            }
+            "emit" if value == "displacement" => file.displacement = true,
+            "emit" => {
+                return Err(ServiceError::Malformed(format!(
+                    "emit '{value}' is not 'displacement'"
+                )));
+            }
             other => {
                 return Err(ServiceError::Malformed(format!(
                     "unknown query parameter '{other}'"
@@ -126,7 +172,7 @@ fn parse_query(query: Option<&str>) -> Result<FilterOptions, ServiceError> {
             }
         }
     }
-    Ok(options)
+    Ok((options, file))
 }
 
 /// Reads the body under `limit` bytes while it streams in: a larger body is
@@ -197,6 +243,7 @@ async fn filter(
                 timings: t,
                 media_type,
                 unmovable,
+                outliers,
             }) => {
                 state.engine.metrics.record_request("http", "ok");
                 info!(
@@ -209,6 +256,10 @@ async fn filter(
                 h.insert(header::CONTENT_TYPE, HeaderValue::from_static(media_type));
                 if let Some(n) = unmovable {
                     h.insert("x-unmovable-points", HeaderValue::from(n));
+                }
+                if let Some(r) = outliers {
+                    h.insert("x-outliers", HeaderValue::from(r.outliers));
+                    h.insert("x-removed-points", HeaderValue::from(r.removed));
                 }
                 for (name, value) in [
                     ("x-queue-time", format!("{:.6}", t.queue)),
@@ -250,6 +301,8 @@ struct Filtered {
     media_type: &'static str,
     /// LAS/LAZ: points whose move was under half the file's scale.
     unmovable: Option<usize>,
+    /// Where the outlier test ran: what it found and what went.
+    outliers: Option<FilterReport>,
 }
 
 async fn handle_filter(
@@ -259,28 +312,47 @@ async fn handle_filter(
     body: Body,
 ) -> Result<Filtered, ServiceError> {
     let declared = declared_format(headers)?;
-    let options = parse_query(query)?;
+    let (options, file) = parse_query(query)?;
     let bytes = read_body(body, headers, state.limits.max_body_bytes).await?;
     let limits = ReadLimits {
         max_bytes: state.limits.max_body_bytes,
         max_header_bytes: state.limits.max_header_bytes,
         max_points: state.limits.max_points,
     };
-    let mut cloud = tokio::task::spawn_blocking(move || CloudFile::read(&bytes, &limits, declared))
-        .await
-        .map_err(|e| ServiceError::Internal(e.to_string()))??;
-    let points = cloud.point_count();
-    let positions = cloud.take_positions();
-    let (filtered, timings) = state.filter(positions, options).await?;
-    cloud.set_positions(filtered);
-    let written = tokio::task::spawn_blocking(move || cloud.write(None, None))
-        .await
-        .map_err(|e| ServiceError::Internal(e.to_string()))??;
+    // Decoding and the outlier test (a k-d tree over the cloud) run off the
+    // async workers.
+    let (mut cloud, points, original, flags) = tokio::task::spawn_blocking(move || {
+        let mut cloud = CloudFile::read(&bytes, &limits, declared)?;
+        let points = cloud.point_count();
+        let original = cloud.take_positions();
+        let flags = file.outliers.flag(&original);
+        Ok::<_, ServiceError>((cloud, points, original, flags))
+    })
+    .await
+    .map_err(|e| ServiceError::Internal(e.to_string()))??;
+    let to_filter = match &flags {
+        Some(f) => inliers(&original, f),
+        None => original.clone(),
+    };
+    let (filtered, timings) = state.filter(to_filter, options).await?;
+    let (written, report) = tokio::task::spawn_blocking(move || {
+        let report = cloud.apply_filtered(
+            &original,
+            flags.as_deref(),
+            filtered,
+            &file.outliers,
+            file.displacement,
+        )?;
+        Ok::<_, ServiceError>((cloud.write(None, None)?, report))
+    })
+    .await
+    .map_err(|e| ServiceError::Internal(e.to_string()))??;
     Ok(Filtered {
         bytes: written.bytes,
         points,
         timings,
         media_type: declared.map_or("application/octet-stream", |f| f.media_type()),
         unmovable: written.quantisation.map(|q| q.unmovable),
+        outliers: (file.outliers.action != OutlierAction::Keep).then_some(report),
     })
 }

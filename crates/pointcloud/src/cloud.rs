@@ -238,6 +238,96 @@ impl PointCloud {
         Ok(())
     }
 
+    /// Sets a scalar vertex property at the rows where `rows` is true, adding
+    /// it as `ty` (other rows `fill`) if the vertex element has none.
+    pub fn set_scalar(
+        &mut self,
+        name: &str,
+        ty: TypeName,
+        fill: f64,
+        rows: &[bool],
+        value: f64,
+    ) -> Result<(), String> {
+        let n = self.len();
+        let ve = self.vertex_element;
+        if self.vertex().property(name).is_none() {
+            let mut values = Vec::with_capacity(n * ty.scalar.size());
+            for _ in 0..n {
+                ty.scalar.encode_f64(fill, &mut values);
+            }
+            self.push_attribute(name, ty, values)?;
+        }
+        let prop = self.elements[ve]
+            .properties
+            .iter_mut()
+            .find(|p| p.name == name)
+            .expect("present");
+        let (PropertyKind::Scalar(t), Column::Scalar(bytes)) = (&prop.kind, &mut prop.column)
+        else {
+            return Err(format!("'{name}' is not a scalar property"));
+        };
+        let size = t.scalar.size();
+        let mut one = Vec::with_capacity(8);
+        t.scalar.encode_f64(value, &mut one);
+        for (row, _) in rows.iter().enumerate().filter(|(_, f)| **f) {
+            bytes[row * size..row * size + size].copy_from_slice(&one);
+        }
+        Ok(())
+    }
+
+    /// Keeps the vertices where `keep` is true, in order. Refused when another
+    /// element (faces, edges) could index the vertices.
+    pub fn retain_vertices(&mut self, keep: &[bool]) -> Result<(), String> {
+        assert_eq!(keep.len(), self.len(), "one flag per vertex");
+        if self.elements.len() > 1 {
+            return Err(format!(
+                "the file has '{}' elements besides the vertices, whose indices removing points would break",
+                self.elements
+                    .iter()
+                    .filter(|e| e.name != "vertex")
+                    .map(|e| e.name.as_str())
+                    .collect::<Vec<_>>()
+                    .join("', '")
+            ));
+        }
+        let ve = self.vertex_element;
+        for prop in &mut self.elements[ve].properties {
+            match (&prop.kind, &mut prop.column) {
+                (PropertyKind::Scalar(t), Column::Scalar(bytes)) => {
+                    let size = t.scalar.size();
+                    let mut kept = Vec::with_capacity(bytes.len());
+                    for (row, _) in keep.iter().enumerate().filter(|(_, k)| **k) {
+                        kept.extend_from_slice(&bytes[row * size..row * size + size]);
+                    }
+                    *bytes = kept;
+                }
+                (PropertyKind::List { item, .. }, Column::List { lengths, items }) => {
+                    let size = item.scalar.size();
+                    let (mut l2, mut i2) = (Vec::new(), Vec::new());
+                    let mut at = 0;
+                    for (row, &len) in lengths.iter().enumerate() {
+                        let bytes = len as usize * size;
+                        if keep[row] {
+                            l2.push(len);
+                            i2.extend_from_slice(&items[at..at + bytes]);
+                        }
+                        at += bytes;
+                    }
+                    *lengths = l2;
+                    *items = i2;
+                }
+                _ => {}
+            }
+        }
+        let mut row = 0;
+        self.positions.retain(|_| {
+            row += 1;
+            keep[row - 1]
+        });
+        self.elements[ve].count = self.positions.len();
+        Ok(())
+    }
+
     /// The declared type of the x/y/z properties (x's; all three are checked at read).
     pub fn position_type(&self) -> TypeName {
         self.vertex()
@@ -368,5 +458,29 @@ mod tests {
         assert!(c.push_attribute("red", t, vec![1, 2, 3, 4]).is_err());
         assert_eq!(c.attributes().count(), 1);
         assert_eq!(c.vertex().property("red").unwrap().scalar_f64(2), Some(3.0));
+    }
+
+    #[test]
+    fn scalars_are_set_and_vertices_removed() {
+        let mut c = PointCloud::from_positions((0..5).map(|i| [i as f64, 0.0, 0.0]).collect());
+        let t = TypeName::new(ScalarType::U8, Spelling::Classic);
+        let rows = [false, true, false, true, false];
+        c.set_scalar("classification", t, 0.0, &rows, 7.0).unwrap();
+        let class =
+            |c: &PointCloud, i| c.vertex().property("classification").unwrap().scalar_f64(i);
+        assert_eq!((class(&c, 0), class(&c, 1)), (Some(0.0), Some(7.0)));
+        c.retain_vertices(&[true, false, true, false, true])
+            .unwrap();
+        assert_eq!(
+            c.positions,
+            vec![[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [4.0, 0.0, 0.0]]
+        );
+        assert_eq!((c.vertex().count, class(&c, 1)), (3, Some(0.0)));
+        c.elements.push(Element {
+            name: "face".into(),
+            count: 0,
+            properties: vec![],
+        });
+        assert!(c.retain_vertices(&[true; 3]).is_err());
     }
 }

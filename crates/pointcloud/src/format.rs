@@ -115,6 +115,8 @@ pub enum FormatError {
     Unrecognised,
     #[error("the data was declared {declared} but is {found}")]
     Mismatch { declared: Format, found: Format },
+    #[error("{0}")]
+    Edit(String),
     #[error(
         "a {from} cloud cannot be written as {to}: its attributes have no place there (LAS and LAZ convert into each other)"
     )]
@@ -236,7 +238,8 @@ impl CloudFile {
         }
     }
 
-    /// Every point in the file, those that are not filtered included.
+    /// Every point in the file, those that are not filtered included (PLY
+    /// and LAS count their positions: call before taking them).
     pub fn point_count(&self) -> usize {
         match self {
             CloudFile::Ply(c) => c.len(),
@@ -285,6 +288,156 @@ impl CloudFile {
             _ => Err(FormatError::Conversion { from, to }),
         }
     }
+}
+
+impl CloudFile {
+    /// Marks the points flagged (one flag per entry of `positions()`) with
+    /// `class`: LAS classification (codes over 31 need formats 6–10); PLY and
+    /// PCD get a `classification` property (uchar / U1, 0 for the others) or
+    /// have theirs set.
+    pub fn classify(&mut self, flags: &[bool], class: u8) -> Result<(), FormatError> {
+        match self {
+            CloudFile::Ply(c) => {
+                let t = crate::ply::TypeName::new(
+                    crate::ply::ScalarType::U8,
+                    crate::ply::Spelling::Classic,
+                );
+                c.set_scalar("classification", t, 0.0, flags, class as f64)
+                    .map_err(FormatError::Edit)
+            }
+            CloudFile::Las(c) => {
+                for (i, _) in flags.iter().enumerate().filter(|(_, f)| **f) {
+                    c.set_classification(i, class)?;
+                }
+                Ok(())
+            }
+            CloudFile::Pcd(c) => {
+                let values = per_row(c, flags, |f| f.then_some(class as f64));
+                c.set_scalar(
+                    "classification",
+                    crate::pcd::FieldKind::Unsigned,
+                    1,
+                    &values,
+                )
+                .map_err(FormatError::Edit)
+            }
+        }
+    }
+
+    /// Drops the points flagged (one flag per entry of `positions()`); an
+    /// organized PCD keeps its grid with those points set to NaN. Returns how
+    /// many went.
+    pub fn remove(&mut self, flags: &[bool]) -> Result<usize, FormatError> {
+        let n = flags.iter().filter(|f| **f).count();
+        let keep: Vec<bool> = flags.iter().map(|f| !f).collect();
+        match self {
+            CloudFile::Ply(c) => c.retain_vertices(&keep).map_err(FormatError::Edit)?,
+            CloudFile::Las(c) => c.retain(&keep),
+            CloudFile::Pcd(c) => {
+                c.remove(flags);
+            }
+        }
+        Ok(n)
+    }
+
+    /// Adds each point's displacement (one per entry of `positions()`) as a
+    /// float property: PLY `displacement`, PCD field `displacement` (NaN for
+    /// points that were not filtered), LAS/LAZ extra bytes.
+    pub fn push_displacement(&mut self, moved: &[f32]) -> Result<(), FormatError> {
+        const NAME: &str = "displacement";
+        match self {
+            CloudFile::Ply(c) => {
+                let t = crate::ply::TypeName::new(
+                    crate::ply::ScalarType::F32,
+                    crate::ply::Spelling::Classic,
+                );
+                let bytes = moved.iter().flat_map(|v| v.to_le_bytes()).collect();
+                c.push_attribute(NAME, t, bytes).map_err(FormatError::Edit)
+            }
+            CloudFile::Las(c) => {
+                Ok(c.push_extra_f32(NAME, "length of the filter's move", moved)?)
+            }
+            CloudFile::Pcd(c) => {
+                if c.field(NAME).is_some() {
+                    return Err(FormatError::Edit(format!(
+                        "the cloud already has a '{NAME}' field"
+                    )));
+                }
+                let mut values = vec![Some(f64::NAN); c.len()];
+                for (&row, &m) in c.position_rows.iter().zip(moved) {
+                    values[row] = Some(m as f64);
+                }
+                c.set_scalar(NAME, crate::pcd::FieldKind::Float, 4, &values)
+                    .map_err(FormatError::Edit)
+            }
+        }
+    }
+}
+
+/// What [`CloudFile::apply_filtered`] did besides moving points.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct FilterReport {
+    /// Points the outlier test flagged (0 when it did not run).
+    pub outliers: usize,
+    /// Points removed (`outliers=remove`; organized PCD: set to NaN).
+    pub removed: usize,
+}
+
+impl CloudFile {
+    /// Puts a filter's result into the file: `original` are the positions as
+    /// read, `flags` the outlier test's (if it ran), `filtered` one position
+    /// per inlier. Outliers keep their place, then are classified or removed
+    /// as `outliers` says; with `displacement`, each point's move is added.
+    pub fn apply_filtered(
+        &mut self,
+        original: &[[f64; 3]],
+        flags: Option<&[bool]>,
+        filtered: Vec<[f64; 3]>,
+        outliers: &crate::outliers::OutlierOptions,
+        displacement: bool,
+    ) -> Result<FilterReport, FormatError> {
+        use crate::outliers::{OutlierAction, merge_inliers};
+        let positions = match flags {
+            Some(f) => {
+                let mut p = original.to_vec();
+                merge_inliers(&mut p, f, &filtered);
+                p
+            }
+            None => filtered,
+        };
+        let moved: Vec<f32> = if displacement {
+            positions
+                .iter()
+                .zip(original)
+                .map(|(a, b)| crate::cloud::dist2(a, b).sqrt() as f32)
+                .collect()
+        } else {
+            Vec::new()
+        };
+        self.set_positions(positions);
+        if displacement {
+            self.push_displacement(&moved)?;
+        }
+        let mut report = FilterReport::default();
+        if let Some(f) = flags {
+            report.outliers = f.iter().filter(|x| **x).count();
+            match outliers.action {
+                OutlierAction::Keep => {}
+                OutlierAction::Classify => self.classify(f, outliers.class)?,
+                OutlierAction::Remove => report.removed = self.remove(f)?,
+            }
+        }
+        Ok(report)
+    }
+}
+
+/// One value per PCD row from one flag per finite point (`None` elsewhere).
+fn per_row(c: &PcdCloud, flags: &[bool], f: impl Fn(bool) -> Option<f64>) -> Vec<Option<f64>> {
+    let mut values = vec![None; c.len()];
+    for (&row, &flag) in c.position_rows.iter().zip(flags) {
+        values[row] = f(flag);
+    }
+    values
 }
 
 #[cfg(test)]

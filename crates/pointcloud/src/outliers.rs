@@ -64,6 +64,83 @@ impl StatisticalOutliers {
     }
 }
 
+/// What to do with the points the test flags.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum OutlierAction {
+    /// Nothing: no test is run and every point is filtered.
+    #[default]
+    Keep,
+    /// Leave them where they are, mark them with a class code, filter the rest.
+    Classify,
+    /// Drop them (organized PCD: set them to NaN in place), filter the rest.
+    Remove,
+}
+
+impl OutlierAction {
+    pub fn parse(s: &str) -> Option<Self> {
+        match s {
+            "keep" => Some(Self::Keep),
+            "classify" => Some(Self::Classify),
+            "remove" => Some(Self::Remove),
+            _ => None,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Keep => "keep",
+            Self::Classify => "classify",
+            Self::Remove => "remove",
+        }
+    }
+}
+
+/// ASPRS class 7, "low point (noise)": what PDAL's `filters.outlier` writes.
+pub const NOISE_CLASS: u8 = 7;
+
+/// An outlier request: the action, the test, the class code for `Classify`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct OutlierOptions {
+    pub action: OutlierAction,
+    pub test: StatisticalOutliers,
+    pub class: u8,
+}
+
+impl Default for OutlierOptions {
+    fn default() -> Self {
+        Self {
+            action: OutlierAction::Keep,
+            test: StatisticalOutliers::default(),
+            class: NOISE_CLASS,
+        }
+    }
+}
+
+impl OutlierOptions {
+    /// The flags (one per point) the action needs; `None` for `Keep`.
+    pub fn flag(&self, points: &[[f64; 3]]) -> Option<Vec<bool>> {
+        (self.action != OutlierAction::Keep).then(|| self.test.flag(points))
+    }
+}
+
+/// The points not flagged, in order.
+pub fn inliers(points: &[[f64; 3]], flags: &[bool]) -> Vec<[f64; 3]> {
+    points
+        .iter()
+        .zip(flags)
+        .filter(|(_, f)| !**f)
+        .map(|(p, _)| *p)
+        .collect()
+}
+
+/// Writes `filtered` (one per inlier, in order) back over the inliers.
+pub fn merge_inliers(points: &mut [[f64; 3]], flags: &[bool], filtered: &[[f64; 3]]) {
+    let mut next = filtered.iter();
+    for (p, _) in points.iter_mut().zip(flags).filter(|(_, f)| !**f) {
+        *p = *next.next().expect("one filtered point per inlier");
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -11,6 +11,7 @@
 
 mod convert;
 mod error;
+mod extra;
 mod header;
 mod read;
 mod write;

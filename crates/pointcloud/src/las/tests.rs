@@ -327,3 +327,35 @@ fn removing_points_moves_the_evlr_offset() {
     assert_eq!(&out[start + 2..start + 10], b"evlrtest");
     assert_eq!(back.tail, cloud.tail);
 }
+
+#[test]
+fn an_extra_float_is_appended_and_described() {
+    for (minor, format, compressed) in
+        [(2u8, 1u8, false), (4, 7, false), (4, 6, true), (4, 8, true)]
+    {
+        let data = make_las(minor, format, 2, 40, compressed);
+        let mut cloud = read_las(&data, &ReadLimits::default()).unwrap();
+        let before = cloud.clone();
+        let values: Vec<f32> = (0..40).map(|i| i as f32 * 0.5).collect();
+        cloud
+            .push_extra_f32("displacement", "length of the filter's move", &values)
+            .unwrap();
+        let (out, _) = write_las(&cloud).unwrap();
+        let back = read_las(&out, &ReadLimits::default()).unwrap();
+        assert_eq!(back.header.extra_bytes(), 6);
+        assert_eq!(back.positions, before.positions);
+        for i in 0..40 {
+            let r = back.record(i);
+            assert_eq!(r[..r.len() - 4], *before.record(i));
+            assert_eq!(r[r.len() - 4..], values[i].to_le_bytes());
+        }
+        assert_eq!(back.tail, before.tail);
+        // A second field extends the same VLR.
+        let mut twice = back.clone();
+        twice.push_extra_f32("other", "", &values).unwrap();
+        let (out2, _) = write_las(&twice).unwrap();
+        let again = read_las(&out2, &ReadLimits::default()).unwrap();
+        assert_eq!(again.header.vlr_count, back.header.vlr_count);
+        assert_eq!(again.header.extra_bytes(), 10);
+    }
+}

@@ -8,6 +8,7 @@
 //! header and body are kept as read; only the x/y/z values of finite points
 //! are rewritten, so a cloud that was not moved comes back byte for byte.
 
+mod edit;
 mod error;
 pub mod lzf;
 mod read;

@@ -231,3 +231,73 @@ proptest! {
         }
     }
 }
+
+#[test]
+fn scalars_are_added_and_set_in_every_encoding() {
+    let limits = ReadLimits::default();
+    let (bin, _) = binary(4, 1);
+    for data in [bin, ascii(4, 1, true)] {
+        let mut c = read_pcd(&data, &limits).unwrap();
+        let values = vec![Some(7.0), None, Some(7.0), None];
+        c.set_scalar("classification", FieldKind::Unsigned, 1, &values)
+            .unwrap();
+        c.set_scalar(
+            "rgb",
+            FieldKind::Unsigned,
+            4,
+            &[None, Some(5.0), None, None],
+        )
+        .unwrap();
+        let back = read_pcd(&write_pcd(&c), &limits).unwrap();
+        let f = back.field("classification").unwrap().clone();
+        assert_eq!(
+            (f.size, f.kind, f.count, f.offset),
+            (1, FieldKind::Unsigned, 1, 35)
+        );
+        assert_eq!(back.positions, c.positions);
+        match back.data {
+            PcdData::Ascii => {
+                let row = |r| String::from_utf8(back.ascii_row(r).unwrap().to_vec()).unwrap();
+                assert!(row(0).ends_with(" 7\r\n"), "{:?}", row(0));
+                assert!(row(1).ends_with(" 0\r\n"));
+                assert!(row(1).contains("\t5 "), "{:?}", row(1));
+            }
+            _ => {
+                assert_eq!(back.record(0).unwrap()[35], 7);
+                assert_eq!(back.record(1).unwrap()[35], 0);
+                assert_eq!(back.record(1).unwrap()[12..16], 5u32.to_le_bytes());
+            }
+        }
+    }
+}
+
+#[test]
+fn removal_drops_rows_or_blanks_them_in_a_grid() {
+    let limits = ReadLimits::default();
+    // Unorganized: rows go, WIDTH and POINTS follow.
+    for data in [binary(10, 1).0, ascii(10, 1, false)] {
+        let mut c = read_pcd(&data, &limits).unwrap();
+        let n = c.positions.len(); // 8 finite of 10
+        let flags: Vec<bool> = (0..n).map(|i| i % 4 == 1).collect();
+        let kept: Vec<_> = c
+            .positions
+            .iter()
+            .zip(&flags)
+            .filter(|(_, f)| !**f)
+            .map(|(p, _)| *p)
+            .collect();
+        assert_eq!(c.remove(&flags), 2);
+        let back = read_pcd(&write_pcd(&c), &limits).unwrap();
+        assert_eq!((back.width, back.height, back.len()), (8, 1, 8));
+        assert_eq!(back.positions, kept);
+        assert_eq!(back.position_rows, c.position_rows);
+    }
+    // Organized: the grid stays, the removed points become NaN.
+    let mut c = read_pcd(&binary(5, 2).0, &limits).unwrap();
+    let flags: Vec<bool> = (0..c.positions.len()).map(|i| i == 0).collect();
+    assert_eq!(c.remove(&flags), 1);
+    let back = read_pcd(&write_pcd(&c), &limits).unwrap();
+    assert_eq!((back.width, back.height, back.len()), (5, 2, 10));
+    assert_eq!(back.positions.len(), 7);
+    assert!(!back.position_rows.contains(&0));
+}
