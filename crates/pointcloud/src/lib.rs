@@ -9,6 +9,8 @@ pub mod ply;
 
 pub use cloud::{Encoding, PointCloud, UnitSphere};
 pub mod format;
+#[doc(hidden)]
+pub mod format_fuzzing;
 pub mod fps;
 pub mod las;
 pub mod mesh;

@@ -13,9 +13,15 @@ use crate::ply::ReadLimits;
 pub(super) const LASZIP_USER_ID: &[u8] = b"laszip encoded";
 pub(super) const LASZIP_RECORD_ID: u16 = 22204;
 
-/// Points decompressed per call: memory grows with what the data really
+/// Bytes decompressed per call: memory grows with what the data really
 /// holds, not with what the header claims.
-const LAZ_BLOCK_POINTS: usize = 1 << 16;
+const LAZ_BLOCK_BYTES: usize = 8 << 20;
+
+/// The most LAZ may expand: a thousand times its compressed bytes (LASzip
+/// reaches 5–20× on real scans, ~100× on degenerate ones), plus 64 MiB.
+fn max_decompressed(compressed: usize) -> u128 {
+    compressed as u128 * 1000 + (64 << 20)
+}
 
 pub fn read_las(data: &[u8], limits: &ReadLimits) -> Result<LasCloud, LasError> {
     if data.len() > limits.max_bytes {
@@ -149,6 +155,101 @@ pub(super) fn vlr_spans(
     Ok((spans, at))
 }
 
+/// The chunk table's declared size, checked before laz-rs sizes a buffer by
+/// it: no more chunks than the points need, and the table inside the file.
+fn check_chunk_table(data: &[u8], header: &LasHeader, chunk_size: u32) -> Result<(), LasError> {
+    let start = header.offset_to_point_data as usize;
+    let bad = |m: String| Err(LasError::Laz(m));
+    let Some(offset) = data.get(start..start + 8) else {
+        return bad("the point data is shorter than its chunk-table offset".into());
+    };
+    let mut table = i64::from_le_bytes(offset.try_into().expect("8 bytes"));
+    if table == -1 {
+        // Written by a streaming writer: the offset is in the last 8 bytes.
+        let tail = &data[data.len().saturating_sub(8)..];
+        table = i64::from_le_bytes(tail.try_into().unwrap_or([0xff; 8]));
+    }
+    if table < (start + 8) as i64 || table as u128 + 8 > data.len() as u128 {
+        return bad(format!(
+            "the chunk table is said to start at byte {table}, outside the point data ({}–{})",
+            start + 8,
+            data.len()
+        ));
+    }
+    let count = u32_at(data, table as usize + 4) as u64;
+    let points = header.point_count;
+    let most = if chunk_size == u32::MAX {
+        points
+    } else {
+        points.div_ceil(chunk_size.max(1) as u64)
+    };
+    if count > most.max(1) || count > data.len() as u64 {
+        return bad(format!(
+            "the chunk table declares {count} chunks for {points} points (at most {most})"
+        ));
+    }
+    Ok(())
+}
+
+/// LAS 1.4 layered chunks (formats 6–10) declare each layer's byte size, and
+/// laz-rs allocates that much before reading it: every declared size is
+/// checked against its chunk's size in the chunk table first, so a small file
+/// cannot make the reader allocate gigabytes.
+fn check_layer_sizes(data: &[u8], header: &LasHeader, vlr: &laz::LazVlr) -> Result<(), LasError> {
+    use laz::LazItemType as T;
+    let mut layers = 0usize;
+    let mut layered = false;
+    for item in vlr.items() {
+        layers += match item.item_type() {
+            T::Point14 => {
+                layered = true;
+                9
+            }
+            T::RGB14 | T::WavePacket14 => 1,
+            T::RGBNIR14 => 2,
+            T::Byte14(n) => n as usize,
+            _ => 0,
+        };
+    }
+    if !layered {
+        return Ok(());
+    }
+    let bad = |m: String| LasError::Laz(m);
+    let table = catch_unwind(AssertUnwindSafe(|| {
+        let mut cursor = Cursor::new(data);
+        cursor.set_position(header.offset_to_point_data as u64);
+        laz::laszip::ChunkTable::read_from(&mut cursor, vlr)
+    }))
+    .map_err(|_| bad("the chunk table is corrupt".into()))?
+    .map_err(|e| bad(format!("chunk table: {e}")))?;
+    // A chunk without a table entry (a short or missing table) is bounded by
+    // the rest of the file, and no chunk after it can be located.
+    let entries = table.as_ref();
+    let mut at = header.offset_to_point_data as u64 + 8;
+    for i in 0..=entries.len() {
+        let limit = match entries.get(i) {
+            Some(chunk) => chunk.byte_count,
+            None => (data.len() as u64).saturating_sub(at),
+        };
+        let sizes = at + header.record_length as u64 + 4;
+        let end = sizes + 4 * layers as u64;
+        if end > data.len() as u64 {
+            break; // the decompressor reports the short read
+        }
+        let mut total = 0u64;
+        for l in 0..layers {
+            total += u32_at(data, (sizes + 4 * l as u64) as usize) as u64;
+        }
+        if total > limit || total > data.len() as u64 {
+            return Err(bad(format!(
+                "chunk {i} declares {total} bytes of layers in {limit} bytes"
+            )));
+        }
+        at = at.saturating_add(limit);
+    }
+    Ok(())
+}
+
 fn decompress(data: &[u8], header: &LasHeader, payload: &[u8]) -> Result<Vec<u8>, LasError> {
     let laz = |e: &dyn std::fmt::Display| LasError::Laz(e.to_string());
     let vlr = laz::LazVlr::from_buffer(payload).map_err(|e| laz(&e))?;
@@ -161,6 +262,14 @@ fn decompress(data: &[u8], header: &LasHeader, payload: &[u8]) -> Result<Vec<u8>
     }
     let n = header.point_count as usize;
     let len = header.record_length as usize;
+    let compressed = data.len() - header.offset_to_point_data as usize;
+    if n as u128 * len as u128 > max_decompressed(compressed) {
+        return Err(LasError::Laz(format!(
+            "{compressed} compressed bytes cannot hold {n} points of {len} bytes"
+        )));
+    }
+    check_chunk_table(data, header, vlr.chunk_size())?;
+    check_layer_sizes(data, header, &vlr)?;
     // laz-rs indexes its input on trust in places; a malformed stream must
     // come back as an error, never take the process down.
     let decoded = catch_unwind(AssertUnwindSafe(|| -> Result<Vec<u8>, LasError> {
@@ -169,8 +278,9 @@ fn decompress(data: &[u8], header: &LasHeader, payload: &[u8]) -> Result<Vec<u8>
         let mut decompressor = laz::LasZipDecompressor::new(cursor, vlr).map_err(|e| laz(&e))?;
         let mut records = Vec::new();
         let mut done = 0;
+        let block_points = (LAZ_BLOCK_BYTES / len).max(1);
         while done < n {
-            let block = (n - done).min(LAZ_BLOCK_POINTS);
+            let block = (n - done).min(block_points);
             let from = records.len();
             records.resize(from + block * len, 0);
             decompressor

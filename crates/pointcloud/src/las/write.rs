@@ -30,13 +30,16 @@ pub fn write_las(cloud: &LasCloud) -> Result<(Vec<u8>, QuantisationReport), LasE
         .zip(records.chunks_exact_mut(len))
         .enumerate()
     {
+        // An axis the filter left exactly where it was decoded keeps its
+        // integer: re-quantising is not exact for every scale and offset.
         let mut changed = false;
         let mut requested = false;
         for a in 0..3 {
             let stored = i32_at(record, 4 * a);
-            if stored as f64 * h.scale[a] + h.offset[a] != p[a] {
-                requested = true;
+            if stored as f64 * h.scale[a] + h.offset[a] == p[a] {
+                continue;
             }
+            requested = true;
             let q = ((p[a] - h.offset[a]) / h.scale[a]).round();
             if !(q >= i32::MIN as f64 && q <= i32::MAX as f64) {
                 return Err(LasError::CoordinateOutOfRange {

@@ -32,7 +32,10 @@ pub fn write_pcd(cloud: &PcdCloud) -> Vec<u8> {
         }
         Body::Ascii { text, lines } => {
             let mut next = cloud.position_rows.iter().zip(&cloud.positions).peekable();
+            let mut last = 0;
             for (row, &(s, e)) in lines.iter().enumerate() {
+                // Blank lines between rows belong to the body too.
+                out.extend_from_slice(&text[last..s]);
                 let line = &text[s..e];
                 let moved = match next.peek() {
                     Some(&(&r, p)) if r == row => {
@@ -45,9 +48,8 @@ pub fn write_pcd(cloud: &PcdCloud) -> Vec<u8> {
                     Some(p) => write_ascii_row(cloud, line, p, &mut out),
                     None => out.extend_from_slice(line),
                 }
+                last = e;
             }
-            // Blank lines between rows belong to the body too.
-            let last = lines.last().map_or(0, |l| l.1);
             out.extend_from_slice(&text[last..]);
         }
     }
