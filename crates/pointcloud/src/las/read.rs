@@ -225,8 +225,18 @@ fn check_layer_sizes(data: &[u8], header: &LasHeader, vlr: &laz::LazVlr) -> Resu
     // A chunk without a table entry (a short or missing table) is bounded by
     // the rest of the file, and no chunk after it can be located.
     let entries = table.as_ref();
+    let needed = if vlr.uses_variable_size_chunks() {
+        1
+    } else {
+        header.point_count.div_ceil(vlr.chunk_size().max(1) as u64)
+    };
+    let chunks = if (entries.len() as u64) < needed {
+        entries.len() + 1
+    } else {
+        entries.len()
+    };
     let mut at = header.offset_to_point_data as u64 + 8;
-    for i in 0..=entries.len() {
+    for i in 0..chunks {
         let limit = match entries.get(i) {
             Some(chunk) => chunk.byte_count,
             None => (data.len() as u64).saturating_sub(at),

@@ -359,3 +359,20 @@ fn an_extra_float_is_appended_and_described() {
         assert_eq!(again.header.extra_bytes(), 10);
     }
 }
+
+/// A small LAZ whose layered chunk claims a 4 GB layer (found by fuzzing):
+/// refused before laz-rs sizes a buffer by it.
+#[test]
+fn declared_layer_sizes_are_bounded_by_the_chunk() {
+    let mut data = make_las(4, 6, 0, 100, true);
+    let start = u32_at(&data, OFF_POINT_DATA) as usize;
+    let sizes = start + 8 + 30 + 4;
+    data[sizes + 20..sizes + 24].copy_from_slice(&4_000_000_000u32.to_le_bytes());
+    assert!(
+        matches!(read_las(&data, &ReadLimits::default()), Err(LasError::Laz(m)) if m.contains("layers"))
+    );
+    // The same with the chunk table emptied.
+    let table = i64::from_le_bytes(data[start..start + 8].try_into().unwrap()) as usize;
+    data[table + 4..table + 8].fill(0);
+    assert!(read_las(&data, &ReadLimits::default()).is_err());
+}
