@@ -18,7 +18,7 @@
 use std::path::Path;
 use std::process::Command;
 
-use hybridpf_pointcloud::metrics::{chamfer_distance, point_to_mesh};
+use hybridpf_pointcloud::metrics::{chamfer_distance, point_triangle_dist2};
 use hybridpf_pointcloud::noise::{NoiseKind, add_noise};
 use hybridpf_pointcloud::ply::{ReadLimits, read_ply, write_ply};
 use hybridpf_pointcloud::sampling::sample_blue_noise;
@@ -97,9 +97,17 @@ fn main() {
             })
             .collect();
         // A stray is "far" when it lies beyond 3σ of the surface.
+        let triangles: Vec<[[f64; 3]; 3]> =
+            mesh.triangles.iter().map(|t| mesh.corners(t)).collect();
         let far: Vec<bool> = strays
             .iter()
-            .map(|p| point_to_mesh(&[*p], &mesh).unwrap().sqrt() > 3.0 * noise * sphere.radius)
+            .map(|p| {
+                let d2 = triangles
+                    .iter()
+                    .map(|t| point_triangle_dist2(p, t))
+                    .fold(f64::MAX, f64::min);
+                d2.sqrt() > 3.0 * noise * sphere.radius
+            })
             .collect();
         let mut with = noisy.clone();
         with.extend_from_slice(&strays);
@@ -131,6 +139,7 @@ fn main() {
 
         let recall = flagged[n..].iter().filter(|f| **f).count() as f64 / strays.len() as f64;
         let far_total = far.iter().filter(|f| **f).count().max(1) as f64;
+        let far_share = far.iter().filter(|f| **f).count() as f64 / strays.len() as f64;
         let far_recall = flagged[n..]
             .iter()
             .zip(&far)
@@ -149,7 +158,8 @@ fn main() {
             cd(&removed),
         ];
         println!(
-            "| {shape} | {:.1} % | {:.1} % | {:.2} % | {:.2} | {:.2} | {:.2} | {:.2} |",
+            "| {shape} | {:.0} % | {:.1} % | {:.1} % | {:.2} % | {:.2} | {:.2} | {:.2} | {:.2} |",
+            far_share * 100.0,
             row[0] * 100.0,
             row[1] * 100.0,
             row[2] * 100.0,
@@ -170,7 +180,7 @@ fn main() {
     }
     let m: Vec<f64> = sums.iter().map(|s| s / count).collect();
     println!(
-        "| **mean** | {:.1} % | {:.1} % | {:.2} % | {:.2} | {:.2} | {:.2} | {:.2} |",
+        "| **mean** | | {:.1} % | {:.1} % | {:.2} % | {:.2} | {:.2} | {:.2} | {:.2} |",
         m[0] * 100.0,
         m[1] * 100.0,
         m[2] * 100.0,

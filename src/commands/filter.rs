@@ -3,7 +3,8 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 use hybridpf_engine::{
-    BackendKind, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, StepRule, filter_positions,
+    BackendKind, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, StepRule, TileConfig,
+    filter_positions_tiled,
 };
 use hybridpf_model::StepSchedule;
 use hybridpf_pointcloud::outliers::{
@@ -47,6 +48,14 @@ pub struct FilterArgs {
     /// Average number of patches covering each point.
     #[arg(long, env = "HYBRIDPF_COVERAGE", default_value_t = hybridpf_engine::DEFAULT_COVERAGE)]
     pub coverage: f64,
+    /// Clouds larger than this many points are filtered in spatial tiles of
+    /// at most this many (each with a halo, so no patch is cut at an edge);
+    /// 0 filters the cloud in one piece however large.
+    #[arg(long, env = "HYBRIDPF_TILE_POINTS", default_value_t = TileConfig::default().max_points)]
+    pub tile_points: usize,
+    /// A tile's halo, in multiples of the patch radius.
+    #[arg(long, env = "HYBRIDPF_TILE_HALO", default_value_t = TileConfig::default().halo)]
+    pub tile_halo: f64,
     /// Patches per network batch.
     #[arg(long, env = "HYBRIDPF_BATCH", default_value_t = 16)]
     pub batch: usize,
@@ -230,15 +239,28 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
     } else {
         ProgressBar::hidden()
     };
+    let tiles = TileConfig {
+        max_points: args.tile_points,
+        halo: args.tile_halo,
+    };
+    // One tile counts patches; several count points of finished cores.
+    let unit = if tiles.max_points == 0 || to_filter.len() <= tiles.max_points {
+        "patches"
+    } else {
+        "points"
+    };
     bar.set_style(
-        ProgressStyle::with_template("{spinner} {msg} [{bar:30}] {pos}/{len} patches, ETA {eta}")
-            .expect("static template")
-            .progress_chars("=> "),
+        ProgressStyle::with_template(&format!(
+            "{{spinner}} {{msg}} [{{bar:30}}] {{pos}}/{{len}} {unit}, ETA {{eta}}"
+        ))
+        .expect("static template")
+        .progress_chars("=> "),
     );
     bar.set_message(format!("{} points", to_filter.len()));
-    let (filtered, planned) = filter_positions(
+    let (filtered, planned) = filter_positions_tiled(
         &to_filter,
         &config,
+        &tiles,
         denoiser.as_mut(),
         &rule,
         args.batch,
@@ -249,7 +271,21 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
     )
     .map_err(|e| CliError::Pipeline(e.to_string()))?;
     bar.finish_and_clear();
-    if let Some(level) = planned.cloud_level {
+    if planned.len() > 1 {
+        let levels: Vec<f64> = planned.iter().filter_map(|p| p.cloud_level).collect();
+        if !levels.is_empty() {
+            let lo = levels.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = levels.iter().copied().fold(0.0, f64::max);
+            eprintln!(
+                "alpha=auto: {} tiles, estimated noise {:.2}–{:.2} % of a tile's bounding radius, {} patches",
+                planned.len(),
+                lo * 100.0,
+                hi * 100.0,
+                planned.iter().map(|p| p.steps.len()).sum::<usize>()
+            );
+        }
+    } else if let Some(level) = planned[0].cloud_level {
+        let planned = &planned[0];
         let (lo, hi) = planned.level_range();
         eprintln!(
             "alpha=auto: estimated noise {:.2} % of the bounding radius ({:.2}–{:.2} % over {} patches), median α {:.2}, {} steps",

@@ -7,6 +7,7 @@ pub mod metrics;
 pub mod patching;
 pub mod pipeline;
 pub mod queue;
+pub mod tiles;
 
 pub use executor::{BackendKind, ModelDenoiser};
 pub use patching::{DEFAULT_COVERAGE, PatchConfig, PatchPlan};
@@ -14,3 +15,4 @@ pub use pipeline::{
     DenoiseError, Identity, PatchDenoiser, PlannedSteps, StepRule, filter_positions, plan_steps,
 };
 pub use queue::{Engine, EngineError, QueueConfig, Timings};
+pub use tiles::{TileConfig, filter_positions_tiled};
