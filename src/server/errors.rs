@@ -18,6 +18,12 @@ pub enum ServiceError {
     #[error("{message}")]
     QueueFull { message: String, retry_after_s: u64 },
     #[error("{0}")]
+    NotFound(String),
+    /// The resource is not in a state that allows the request (a job's
+    /// result before it is done).
+    #[error("{0}")]
+    Conflict(String),
+    #[error("{0}")]
     Unavailable(String),
     #[error("{0}")]
     DeadlineExceeded(String),
@@ -42,6 +48,8 @@ impl ServiceError {
                 (415, Code::InvalidArgument, "unsupported_format")
             }
             ServiceError::QueueFull { .. } => (429, Code::ResourceExhausted, "queue_full"),
+            ServiceError::NotFound(_) => (404, Code::NotFound, "not_found"),
+            ServiceError::Conflict(_) => (409, Code::FailedPrecondition, "conflict"),
             ServiceError::Unavailable(_) => (503, Code::Unavailable, "unavailable"),
             ServiceError::DeadlineExceeded(_) => (504, Code::DeadlineExceeded, "deadline_exceeded"),
             ServiceError::Internal(_) => (500, Code::Internal, "internal"),

@@ -25,6 +25,9 @@ pub fn router(state: Arc<AppState>) -> Router {
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))
         .route("/v1/info", get(info_handler))
+        .route("/v1/jobs", post(create_job))
+        .route("/v1/jobs/{id}", get(job_status).delete(cancel_job))
+        .route("/v1/jobs/{id}/result", get(job_result))
         // Bodies are read in `read_body` under our own limit, chunk by chunk.
         .layer(DefaultBodyLimit::disable())
         .with_state(state)
@@ -102,12 +105,14 @@ async fn info_handler(State(state): State<Arc<AppState>>) -> Response {
 
 /// What a request asks of the file besides denoising.
 #[derive(Clone, Copy, Debug, Default)]
-struct FileOptions {
-    outliers: OutlierOptions,
-    displacement: bool,
+pub(super) struct FileOptions {
+    pub(super) outliers: OutlierOptions,
+    pub(super) displacement: bool,
 }
 
-fn parse_query(query: Option<&str>) -> Result<(FilterOptions, FileOptions), ServiceError> {
+pub(super) fn parse_query(
+    query: Option<&str>,
+) -> Result<(FilterOptions, FileOptions), ServiceError> {
     let mut options = FilterOptions::default();
     let mut file = FileOptions::default();
     let number = |key: &str, value: &str| -> Result<f64, ServiceError> {
@@ -355,4 +360,114 @@ async fn handle_filter(
         unmovable: written.quantisation.map(|q| q.unmovable),
         outliers: (file.outliers.action != OutlierAction::Keep).then_some(report),
     })
+}
+
+fn jobs(state: &AppState) -> Result<&Arc<super::jobs::Jobs>, ServiceError> {
+    state.jobs.get().ok_or_else(|| {
+        ServiceError::Unavailable(
+            "the jobs API is off: its spool directory could not be opened".into(),
+        )
+    })
+}
+
+fn json_response(status: StatusCode, value: serde_json::Value) -> Response {
+    (status, axum::Json(value)).into_response()
+}
+
+fn job_json(r: &super::jobs::JobRecord) -> serde_json::Value {
+    let mut v = serde_json::to_value(r).unwrap_or_default();
+    v["url"] = format!("/v1/jobs/{}", r.id).into();
+    if r.state == super::jobs::JobState::Done {
+        v["result_url"] = format!("/v1/jobs/{}/result", r.id).into();
+    }
+    v
+}
+
+/// `POST /v1/jobs`: the body and query of `/filter`, answered 202 with the job.
+async fn create_job(
+    State(state): State<Arc<AppState>>,
+    RawQuery(query): RawQuery,
+    headers: HeaderMap,
+    body: Body,
+) -> Response {
+    let request_id = super::new_request_id();
+    let result = async {
+        if !state.is_ready() {
+            return Err(ServiceError::Unavailable("the server is not ready".into()));
+        }
+        let jobs = jobs(&state)?;
+        // Refuse what /filter would refuse before spooling anything.
+        let declared = declared_format(&headers)?;
+        parse_query(query.as_deref())?;
+        let media_type = declared.map(|f| f.media_type().to_string());
+        let len = headers
+            .get(header::CONTENT_LENGTH)
+            .and_then(|v| v.to_str().ok())
+            .and_then(|v| v.parse::<u64>().ok());
+        jobs.submit(query.unwrap_or_default(), media_type, len, body)
+            .await
+    }
+    .await;
+    match result {
+        Ok(record) => {
+            info!(id = %record.id, bytes = record.input_bytes, "job accepted");
+            let mut resp = json_response(StatusCode::ACCEPTED, job_json(&record));
+            if let Ok(v) = HeaderValue::from_str(&format!("/v1/jobs/{}", record.id)) {
+                resp.headers_mut().insert(header::LOCATION, v);
+            }
+            resp
+        }
+        Err(e) => error_response(&e, &request_id),
+    }
+}
+
+async fn job_status(
+    State(state): State<Arc<AppState>>,
+    axum::extract::Path(id): axum::extract::Path<String>,
+) -> Response {
+    match jobs(&state).and_then(|j| {
+        j.get(&id)
+            .ok_or_else(|| ServiceError::NotFound(format!("no job '{id}'")))
+    }) {
+        Ok(r) => json_response(StatusCode::OK, job_json(&r)),
+        Err(e) => error_response(&e, &super::new_request_id()),
+    }
+}
+
+async fn cancel_job(
+    State(state): State<Arc<AppState>>,
+    axum::extract::Path(id): axum::extract::Path<String>,
+) -> Response {
+    match jobs(&state).and_then(|j| {
+        j.cancel(&id)
+            .ok_or_else(|| ServiceError::NotFound(format!("no job '{id}'")))
+    }) {
+        Ok(r) => json_response(StatusCode::OK, job_json(&r)),
+        Err(e) => error_response(&e, &super::new_request_id()),
+    }
+}
+
+async fn job_result(
+    State(state): State<Arc<AppState>>,
+    axum::extract::Path(id): axum::extract::Path<String>,
+) -> Response {
+    let result = match jobs(&state) {
+        Ok(j) => {
+            let j = j.clone();
+            tokio::task::spawn_blocking(move || j.result(&id))
+                .await
+                .unwrap_or_else(|e| Err(ServiceError::Internal(e.to_string())))
+        }
+        Err(e) => Err(e),
+    };
+    match result {
+        Ok((bytes, media_type)) => {
+            let mut resp = Response::new(Body::from(bytes));
+            if let Ok(v) = HeaderValue::from_str(&media_type) {
+                resp.headers_mut().insert(header::CONTENT_TYPE, v);
+            }
+            resp
+        }
+        Err(e) => error_response(&e, &super::new_request_id()),
+    }
 }

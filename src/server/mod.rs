@@ -3,6 +3,7 @@
 pub mod errors;
 pub mod grpc;
 pub mod http;
+pub mod jobs;
 pub mod state;
 
 use std::net::SocketAddr;
@@ -72,6 +73,24 @@ pub struct ServeArgs {
     /// Frames in flight per StreamFrames stream.
     #[arg(long, env = "HYBRIDPF_STREAM_WINDOW", default_value_t = 4)]
     pub stream_window: usize,
+    /// Directory the jobs API (`POST /v1/jobs`) spools bodies and results
+    /// to (default: `hybridpf-jobs` in the system's temporary directory).
+    /// Jobs queued or running when the server stopped run again at start.
+    #[arg(long, env = "HYBRIDPF_JOBS_DIR")]
+    pub jobs_dir: Option<PathBuf>,
+    /// Bytes the job spool may hold, inputs and results together (beyond
+    /// it: 429, or 413 for a single body larger than the quota).
+    #[arg(long, env = "HYBRIDPF_JOBS_QUOTA_BYTES", default_value_t = 8 << 30)]
+    pub jobs_quota_bytes: u64,
+    /// How long a finished job's result is kept, seconds.
+    #[arg(long, env = "HYBRIDPF_JOBS_TTL_S", default_value_t = 86_400.0)]
+    pub jobs_ttl_s: f64,
+    /// Largest cloud a job may hold, points.
+    #[arg(long, env = "HYBRIDPF_JOBS_MAX_POINTS", default_value_t = 100_000_000)]
+    pub jobs_max_points: usize,
+    /// A job's tiles: core points per tile (each one engine request).
+    #[arg(long, env = "HYBRIDPF_JOBS_TILE_POINTS", default_value_t = hybridpf_engine::TileConfig::default().max_points)]
+    pub jobs_tile_points: usize,
     /// Longest drain on SIGTERM before exiting, seconds.
     #[arg(long, env = "HYBRIDPF_DRAIN_TIMEOUT_S", default_value_t = 30.0)]
     pub drain_timeout_s: f64,
@@ -80,6 +99,17 @@ pub struct ServeArgs {
 static REQUEST_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// A process-unique request id.
+/// A job id: unique across restarts (time-based), unlike request ids.
+pub fn new_job_id() -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    format!(
+        "{nanos:x}{:04x}",
+        REQUEST_COUNTER.fetch_add(1, Ordering::Relaxed) & 0xffff
+    )
+}
+
 pub fn new_request_id() -> String {
     format!(
         "{:x}-{}",
@@ -175,6 +205,32 @@ async fn serve(args: ServeArgs) -> Result<(), CliError> {
         )
         .await
         .map_err(|e| CliError::Pipeline(format!("warm-up failed: {e}")))?;
+    let jobs_config = jobs::JobsConfig {
+        dir: args
+            .jobs_dir
+            .clone()
+            .unwrap_or_else(|| std::env::temp_dir().join("hybridpf-jobs")),
+        quota_bytes: args.jobs_quota_bytes,
+        ttl: Duration::from_secs_f64(args.jobs_ttl_s.clamp(0.0, 1e9)),
+        max_points: args.jobs_max_points,
+        tile_points: args.jobs_tile_points,
+    };
+    match jobs::Jobs::open(jobs_config.clone()) {
+        Ok((jobs, queue)) => {
+            let _ = state.jobs.set(jobs.clone());
+            tokio::spawn(jobs.clone().run(state.clone(), queue));
+            tokio::spawn(async move {
+                let mut tick = tokio::time::interval(Duration::from_secs(10));
+                loop {
+                    tick.tick().await;
+                    jobs.expire();
+                }
+            });
+        }
+        Err(e) => {
+            tracing::warn!(dir = %jobs_config.dir.display(), error = %e, "the jobs API is off: its spool cannot be opened")
+        }
+    }
     state.set_ready();
     info!("ready");
 

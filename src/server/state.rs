@@ -33,6 +33,8 @@ pub struct AppState {
     pub meta: ModelMeta,
     pub backend: &'static str,
     pub limits: Limits,
+    /// The jobs API, when its spool could be opened.
+    pub jobs: std::sync::OnceLock<Arc<super::jobs::Jobs>>,
     ready: AtomicBool,
     draining: AtomicBool,
 }
@@ -49,6 +51,7 @@ impl AppState {
             meta,
             backend,
             limits,
+            jobs: std::sync::OnceLock::new(),
             ready: AtomicBool::new(false),
             draining: AtomicBool::new(false),
         })
@@ -73,6 +76,18 @@ impl AppState {
     pub async fn filter(
         &self,
         points: Vec<[f64; 3]>,
+        options: FilterOptions,
+    ) -> Result<(Vec<[f64; 3]>, Timings), ServiceError> {
+        let core = points.len();
+        self.filter_core(points, core, options).await
+    }
+
+    /// [`AppState::filter`] answering for `points[..core]` only (a tile:
+    /// the rest is its halo, returned as it was).
+    pub async fn filter_core(
+        &self,
+        points: Vec<[f64; 3]>,
+        core: usize,
         options: FilterOptions,
     ) -> Result<(Vec<[f64; 3]>, Timings), ServiceError> {
         if self.draining.load(Ordering::SeqCst) {
@@ -124,6 +139,9 @@ impl AppState {
             let t = Timings::default();
             return Ok((Arc::try_unwrap(points).unwrap_or_else(|a| (*a).clone()), t));
         }
-        Ok(self.engine.filter(points, rule, Some(deadline)).await?)
+        Ok(self
+            .engine
+            .filter_core(points, core, rule, Some(deadline))
+            .await?)
     }
 }

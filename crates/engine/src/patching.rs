@@ -90,12 +90,24 @@ pub struct PatchPlan {
 impl PatchPlan {
     /// Plans the patches of `points` (which must be non-empty and finite).
     pub fn new(points: &[[f64; 3]], config: &PatchConfig) -> Self {
-        assert!(!points.is_empty(), "cannot patch an empty cloud");
+        Self::with_core(points, config, points.len())
+    }
+
+    /// Plans patches that answer for `points[..core]` only: seeds are drawn
+    /// from the core (as many as the core's size calls for), patches take
+    /// their members from every point, and points past the core may have no
+    /// owner (they keep their position). A tile's halo is such a tail.
+    pub fn with_core(points: &[[f64; 3]], config: &PatchConfig, core: usize) -> Self {
+        assert!(
+            core > 0 && core <= points.len(),
+            "cannot patch an empty core"
+        );
         let n = points.len();
-        let (k, count) = config.seeds(n);
+        let (k, _) = config.seeds(n);
+        let (_, count) = config.seeds(core);
         let sphere = UnitSphere::of(points).expect("non-empty");
         let index = KdIndex::new(points);
-        let seeds = farthest_point_sampling(points, count, 0);
+        let seeds = farthest_point_sampling(&points[..core], count, 0);
         let mut patches: Vec<Patch> = seeds
             .par_iter()
             .map(|&s| knn_patch(points, &index, s as u32, k))
@@ -113,7 +125,7 @@ impl PatchPlan {
             claim(points, pi, patch, &mut best, &mut owners);
         }
         let seed_patches = patches.len();
-        for i in 0..n {
+        for i in 0..core {
             if owners[i].patch == u32::MAX {
                 let patch = knn_patch(points, &index, i as u32, k);
                 claim(points, patches.len(), &patch, &mut best, &mut owners);
@@ -176,6 +188,9 @@ impl PatchPlan {
             .iter()
             .zip(&self.owners)
             .map(|(p, o)| {
+                if o.patch == u32::MAX {
+                    return *p; // past the core, not covered: not answered for
+                }
                 let (i, out) = (
                     inputs[o.patch as usize][o.slot as usize],
                     outputs[o.patch as usize][o.slot as usize],

@@ -196,7 +196,29 @@ pub fn filter_positions(
     batch: usize,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<(Vec<[f64; 3]>, PlannedSteps), DenoiseError> {
-    let plan = PatchPlan::new(points, config);
+    filter_core(
+        points,
+        points.len(),
+        config,
+        denoiser,
+        rule,
+        batch,
+        progress,
+    )
+}
+
+/// [`filter_positions`] answering for `points[..core]` only (the rest is a
+/// tile's halo: read by patches, not planned for, returned as is).
+pub fn filter_core(
+    points: &[[f64; 3]],
+    core: usize,
+    config: &PatchConfig,
+    denoiser: &mut dyn PatchDenoiser,
+    rule: &StepRule,
+    batch: usize,
+    progress: &mut dyn FnMut(usize, usize),
+) -> Result<(Vec<[f64; 3]>, PlannedSteps), DenoiseError> {
+    let plan = PatchPlan::with_core(points, config, core);
     let planned = plan_steps(points, &plan, rule);
     let total = plan.patches.len();
     let inputs: Vec<Vec<[f32; 3]>> = (0..total).map(|p| plan.patch_input(points, p)).collect();

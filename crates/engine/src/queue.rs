@@ -213,17 +213,31 @@ impl Engine {
         rule: StepRule,
         deadline: Option<Instant>,
     ) -> Result<(Vec<[f64; 3]>, Timings), EngineError> {
-        if points.is_empty() {
+        let core = points.len();
+        self.filter_core(points, core, rule, deadline).await
+    }
+
+    /// [`Engine::filter`] answering for `points[..core]` only: the rest is a
+    /// tile's halo, read by the core's patches and returned as it was.
+    pub async fn filter_core(
+        &self,
+        points: Arc<Vec<[f64; 3]>>,
+        core: usize,
+        rule: StepRule,
+        deadline: Option<Instant>,
+    ) -> Result<(Vec<[f64; 3]>, Timings), EngineError> {
+        if points.is_empty() || core == 0 {
             return Err(EngineError::Empty);
         }
+        let core = core.min(points.len());
         let start = Instant::now();
         if self.permits.is_closed() {
             return Err(EngineError::ShuttingDown);
         }
         // Admission by predicted wait, from the point count alone: a request
         // that cannot make it is refused before any planning work.
-        let cost = (estimated_patches(points.len(), &self.config.patch)
-            * rule.iterations_before_planning()) as u64;
+        let cost = (estimated_patches(core, &self.config.patch) * rule.iterations_before_planning())
+            as u64;
         let allowed = [
             deadline.map(|d| d.saturating_duration_since(start)),
             self.config.max_queue_time,
@@ -243,7 +257,7 @@ impl Engine {
         let patch_config = self.config.patch;
         let plan_points = points.clone();
         let (plan, inputs, planned) = tokio::task::spawn_blocking(move || {
-            let plan = PatchPlan::new(&plan_points, &patch_config);
+            let plan = PatchPlan::with_core(&plan_points, &patch_config, core);
             let planned = plan_steps(&plan_points, &plan, &rule);
             let inputs: Vec<_> = (0..plan.patches.len())
                 .map(|p| plan.patch_input(&plan_points, p))

@@ -16,7 +16,9 @@ use hybridpf_pointcloud::KdIndex;
 use hybridpf_pointcloud::cloud::bounds;
 
 use crate::patching::PatchConfig;
-use crate::pipeline::{DenoiseError, PatchDenoiser, PlannedSteps, StepRule, filter_positions};
+use crate::pipeline::{
+    DenoiseError, PatchDenoiser, PlannedSteps, StepRule, filter_core, filter_positions,
+};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TileConfig {
@@ -111,17 +113,21 @@ fn split(points: &[[f64; 3]], mut idx: Vec<u32>, max: usize, out: &mut Vec<Vec<u
     split(points, right, max, out);
 }
 
-/// The largest distance from a sample of the core's points to their K-th
-/// nearest core neighbour: an upper bound on a patch's reach there.
+/// A patch's reach in the core: the upper quartile of the distances from a
+/// sample of its points to their K-th nearest core neighbour (edge points,
+/// whose neighbourhoods the core cuts, inflate the largest ones).
 fn patch_radius(points: &[[f64; 3]], core: &[u32], k: usize) -> f64 {
     let pts: Vec<[f64; 3]> = core.iter().map(|&i| points[i as usize]).collect();
     let index = KdIndex::new(&pts);
     let k = k.clamp(1, pts.len());
-    let step = (pts.len() / 16).max(1);
-    pts.iter()
+    let step = (pts.len() / 32).max(1);
+    let mut reach: Vec<f64> = pts
+        .iter()
         .step_by(step)
         .map(|p| index.knn(p, k).last().map_or(0.0, |n| n.dist2.sqrt()))
-        .fold(0.0, f64::max)
+        .collect();
+    reach.sort_by(f64::total_cmp);
+    reach[reach.len() * 3 / 4]
 }
 
 /// [`filter_positions`] tile by tile. One tile (a cloud within
@@ -154,10 +160,15 @@ pub fn filter_positions_tiled(
             .map(|&i| points[i as usize])
             .collect();
         let core = tile.core.len();
-        let (filtered, steps) =
-            filter_positions(&members, config, denoiser, rule, batch, &mut |d, t| {
-                progress(done + core * d / t.max(1), total)
-            })?;
+        let (filtered, steps) = filter_core(
+            &members,
+            core,
+            config,
+            denoiser,
+            rule,
+            batch,
+            &mut |d, t| progress(done + core * d / t.max(1), total),
+        )?;
         for (&i, p) in tile.core.iter().zip(&filtered) {
             out[i as usize] = *p;
         }
