@@ -3,6 +3,21 @@
 
 use libfuzzer_sys::fuzz_target;
 
-fuzz_target!(|data: &[u8]| {
-    hybridpf_pointcloud::format_fuzzing::check_las(data);
-});
+fuzz_target!(
+    init: {
+        // libfuzzer-sys aborts on every panic. The reader runs laz-rs inside
+        // `catch_unwind` and turns its panics on corrupt streams (overflow
+        // checks in this build) into errors, so those may unwind; any other
+        // panic is a finding.
+        std::panic::set_hook(Box::new(|info| {
+            let in_laz = info.location().is_some_and(|l| l.file().contains("/laz-"));
+            if !in_laz {
+                eprintln!("{info}");
+                std::process::abort();
+            }
+        }));
+    },
+    |data: &[u8]| {
+        hybridpf_pointcloud::format_fuzzing::check_las(data);
+    }
+);

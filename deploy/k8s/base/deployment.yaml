@@ -44,6 +44,14 @@ spec:
               value: 0.0.0.0:8080
             - name: HYBRIDPF_GRPC
               value: 0.0.0.0:50051
+            # The jobs API's spool: its own volume, the quota below its size.
+            # Jobs live on one replica (route /v1/jobs/{id} to the replica
+            # that took the job, or run one replica for jobs) and survive a
+            # container restart, not the pod's deletion (use a PVC for that).
+            - name: HYBRIDPF_JOBS_DIR
+              value: /var/lib/hybridpf/jobs
+            - name: HYBRIDPF_JOBS_QUOTA_BYTES
+              value: "7516192768"
           ports:
             - name: http
               containerPort: 8080
@@ -99,7 +107,12 @@ spec:
           volumeMounts:
             - name: tmp
               mountPath: /tmp
+            - name: jobs
+              mountPath: /var/lib/hybridpf/jobs
       volumes:
         - name: tmp
           emptyDir:
             sizeLimit: 64Mi
+        - name: jobs
+          emptyDir:
+            sizeLimit: 8Gi
