@@ -22,6 +22,7 @@ fn fixtures() -> Vec<PathBuf> {
         .iter()
         .flat_map(|d| std::fs::read_dir(root.join(d)).unwrap())
         .map(|e| e.unwrap().path())
+        .filter(|p| Format::from_path(p).is_some())
         .collect();
     files.sort();
     assert!(files.len() >= 13, "fixtures missing");
@@ -587,4 +588,27 @@ fn outliers_and_displacement_over_http() {
             assert_eq!(status, 400, "{bad}");
         }
     });
+}
+
+#[test]
+fn copc_is_refused_with_a_reason() {
+    let input = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/fixtures/copc/laspy-testdata_simple.copc.laz");
+    let dir = tempfile::tempdir().unwrap();
+    let out = bin()
+        .arg("filter")
+        .arg(&input)
+        .arg(dir.path().join("o.laz"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(stderr.contains("COPC"), "{stderr}");
+    let err = CloudFile::read(
+        &std::fs::read(&input).unwrap(),
+        &ReadLimits::default(),
+        None,
+    )
+    .unwrap_err();
+    assert!(err.is_unsupported_format(), "{err}");
 }

@@ -41,6 +41,11 @@ pub fn read_las(data: &[u8], limits: &ReadLimits) -> Result<LasCloud, LasError> 
         return Err(LasError::EmptyCloud);
     }
     let laz_vlr = find_laszip_vlr(data, &header)?;
+    if is_copc(data, &header)? {
+        return Err(LasError::Unsupported(
+            "COPC (cloud-optimized LAZ) is not supported: its octree index would not survive the rewrite; translate it to plain LAZ first".into(),
+        ));
+    }
     let compressed = LasHeader::compressed_bits(data);
     let start = header.offset_to_point_data as usize;
     let n = header.point_count as usize;
@@ -116,6 +121,15 @@ fn find_laszip_vlr<'a>(data: &'a [u8], header: &LasHeader) -> Result<Option<&'a 
     Ok(spans
         .into_iter()
         .find_map(|(s, e, laszip)| laszip.then(|| &data[s + VLR_HEADER_SIZE..e])))
+}
+
+/// COPC puts its info VLR (user "copc", record 1) first.
+fn is_copc(data: &[u8], header: &LasHeader) -> Result<bool, LasError> {
+    let (spans, _) = vlr_spans(data, header)?;
+    Ok(spans.iter().any(|&(s, _, _)| {
+        let user = data[s + 2..s + 18].split(|&b| b == 0).next().unwrap_or(&[]);
+        user == b"copc" && u16_at(data, s + 18) == 1
+    }))
 }
 
 /// The VLRs between the header and the point data as (start, end, is the
