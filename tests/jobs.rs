@@ -259,3 +259,42 @@ fn finished_jobs_expire() {
         assert!(!dir.path().join(&id).exists());
     });
 }
+
+/// `POST /filter` tiles a cloud larger than `--tile-points` too: every point
+/// answered once, in order.
+#[test]
+fn filter_tiles_large_clouds() {
+    let dir = tempfile::tempdir().unwrap();
+    let s = start(dir.path(), &["--tile-points", "1200"]);
+    rt().block_on(async {
+        let body = cloud(5000);
+        let r = reqwest::Client::new()
+            .post(format!("{}/filter", s.http))
+            .header("content-type", "application/ply")
+            .body(body.clone())
+            .send()
+            .await
+            .unwrap();
+        assert_eq!(r.status(), 200);
+        let out = r.bytes().await.unwrap();
+        let (a, b) = (
+            read_ply(&body, &ReadLimits::default()).unwrap(),
+            read_ply(&out, &ReadLimits::default()).unwrap(),
+        );
+        assert_eq!(a.len(), b.len());
+        let worst = a
+            .positions
+            .iter()
+            .zip(&b.positions)
+            .map(|(p, q)| hybridpf_pointcloud::cloud::dist2(p, q).sqrt())
+            .fold(0.0, f64::max);
+        let moved = a
+            .positions
+            .iter()
+            .zip(&b.positions)
+            .filter(|(p, q)| p != q)
+            .count();
+        assert!(moved > 4500, "{moved} of 5000 moved");
+        assert!(worst < 0.05, "a point moved {worst}: order lost?");
+    });
+}

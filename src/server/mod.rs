@@ -73,6 +73,10 @@ pub struct ServeArgs {
     /// Frames in flight per StreamFrames stream.
     #[arg(long, env = "HYBRIDPF_STREAM_WINDOW", default_value_t = 4)]
     pub stream_window: usize,
+    /// Clouds larger than this many points are filtered in spatial tiles of
+    /// at most this many (as `hybridpf filter` does); 0 never tiles.
+    #[arg(long, env = "HYBRIDPF_TILE_POINTS", default_value_t = hybridpf_engine::TileConfig::default().max_points)]
+    pub tile_points: usize,
     /// Directory the jobs API (`POST /v1/jobs`) spools bodies and results
     /// to (default: `hybridpf-jobs` in the system's temporary directory).
     /// Jobs queued or running when the server stopped run again at start.
@@ -167,6 +171,7 @@ async fn serve(args: ServeArgs) -> Result<(), CliError> {
         max_points: args.max_points,
         max_header_bytes: args.max_header_bytes,
         request_timeout: Duration::from_secs_f64(args.request_timeout_s.max(0.001)),
+        tile_points: args.tile_points,
     };
     let state = AppState::new(engine.clone(), meta, args.backend.as_str(), limits);
 

@@ -4,6 +4,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
+use hybridpf_engine::tiles::{TileConfig, plan_tiles};
 use hybridpf_engine::{Engine, StepRule, Timings};
 use hybridpf_model::{ModelMeta, StepSchedule};
 
@@ -26,6 +27,8 @@ pub struct Limits {
     pub max_points: usize,
     pub max_header_bytes: usize,
     pub request_timeout: Duration,
+    /// Clouds larger than this are filtered in spatial tiles (0: never).
+    pub tile_points: usize,
 }
 
 pub struct AppState {
@@ -78,18 +81,49 @@ impl AppState {
         points: Vec<[f64; 3]>,
         options: FilterOptions,
     ) -> Result<(Vec<[f64; 3]>, Timings), ServiceError> {
-        let core = points.len();
-        self.filter_core(points, core, options).await
+        self.check(&points)?;
+        let tiles = TileConfig {
+            max_points: self.limits.tile_points,
+            ..TileConfig::default()
+        };
+        if tiles.max_points == 0 || points.len() <= tiles.max_points {
+            let core = points.len();
+            return self.filter_core(points, core, options).await;
+        }
+        // Tiles go to the engine together, so their patches share batches;
+        // each answers for its core and the cores cover every point once.
+        let patch = self.engine.config().patch;
+        let points = Arc::new(points);
+        let plan_points = points.clone();
+        let plan = tokio::task::spawn_blocking(move || plan_tiles(&plan_points, &tiles, &patch))
+            .await
+            .map_err(|e| ServiceError::Internal(e.to_string()))?;
+        let requests = plan.iter().map(|tile| {
+            let members: Vec<[f64; 3]> = tile
+                .core
+                .iter()
+                .chain(&tile.halo)
+                .map(|&i| points[i as usize])
+                .collect();
+            self.filter_core(members, tile.core.len(), options)
+        });
+        let answers = futures_util::future::try_join_all(requests).await?;
+        let mut out = points.to_vec();
+        let mut timings = Timings::default();
+        for (tile, (filtered, t)) in plan.iter().zip(answers) {
+            for (&i, p) in tile.core.iter().zip(&filtered) {
+                out[i as usize] = *p;
+            }
+            timings.queue = timings.queue.max(t.queue);
+            timings.inference = timings.inference.max(t.inference);
+            timings.total = timings.total.max(t.total);
+        }
+        Ok((out, timings))
     }
 
-    /// [`AppState::filter`] answering for `points[..core]` only (a tile:
-    /// the rest is its halo, returned as it was).
-    pub async fn filter_core(
-        &self,
-        points: Vec<[f64; 3]>,
-        core: usize,
-        options: FilterOptions,
-    ) -> Result<(Vec<[f64; 3]>, Timings), ServiceError> {
+    /// What every cloud must pass before any work: not draining, within the
+    /// point limit, finite, not empty.
+    fn check(&self, points: &[[f64; 3]]) -> Result<(), ServiceError> {
         if self.draining.load(Ordering::SeqCst) {
             return Err(ServiceError::Unavailable(
                 "the server is shutting down".into(),
@@ -110,6 +144,18 @@ impl AppState {
         if points.is_empty() {
             return Err(ServiceError::Malformed("the cloud is empty".into()));
         }
+        Ok(())
+    }
+
+    /// [`AppState::filter`] answering for `points[..core]` only (a tile:
+    /// the rest is its halo, returned as it was).
+    pub async fn filter_core(
+        &self,
+        points: Vec<[f64; 3]>,
+        core: usize,
+        options: FilterOptions,
+    ) -> Result<(Vec<[f64; 3]>, Timings), ServiceError> {
+        self.check(&points)?;
         let deadline = Instant::now() + self.limits.request_timeout;
         let iterations = match options.iterations {
             Some(n) if n > MAX_ITERATIONS => {
