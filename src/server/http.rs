@@ -96,7 +96,9 @@ async fn info_handler(State(state): State<Arc<AppState>>) -> Response {
             "queue_capacity_patches": q.capacity_patches,
             "max_batch_patches": q.max_batch_patches,
         },
-        "patching": { "patch_size": q.patch.patch_size, "coverage": q.patch.coverage },
+        "patching": { "patch_size": q.patch.patch_size, "coverage": q.patch.coverage, "tile_points": state.limits.tile_points },
+        "formats": Format::ALL.map(|f| serde_json::json!({ "name": f.name(), "media_type": f.media_type() })),
+        "jobs": state.jobs.get().map(|j| j.describe()),
         "iterations": state.meta.default_iterations(),
         "alpha_auto_schedule": state.meta.schedule,
     }))

@@ -149,6 +149,17 @@ impl Jobs {
         Ok((jobs, rx))
     }
 
+    /// The limits `GET /v1/info` reports.
+    pub fn describe(&self) -> serde_json::Value {
+        serde_json::json!({
+            "quota_bytes": self.config.quota_bytes,
+            "used_bytes": self.used_bytes(),
+            "ttl_seconds": self.config.ttl.as_secs_f64(),
+            "max_points": self.config.max_points,
+            "tile_points": self.config.tile_points,
+        })
+    }
+
     fn dir(&self, id: &str) -> PathBuf {
         self.config.dir.join(id)
     }

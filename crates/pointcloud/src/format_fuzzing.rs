@@ -20,7 +20,13 @@ pub fn check_las(data: &[u8]) {
     let Ok(cloud) = read_las(data, &limits()) else {
         return;
     };
-    let (bytes, report) = write_las(&cloud).expect("a cloud that read writes");
+    let (bytes, report) = match write_las(&cloud) {
+        Ok(written) => written,
+        // laz-rs's compressor may refuse (or, with overflow checks, panic on)
+        // record values only a corrupt stream decodes to; it fails cleanly.
+        Err(crate::las::LasError::Laz(_)) if cloud.is_compressed() => return,
+        Err(e) => panic!("a LAS that read does not write: {e}"),
+    };
     assert_eq!(report.moved, 0);
     if !cloud.is_compressed() {
         assert!(bytes == data, "an unmoved LAS comes back byte for byte");
