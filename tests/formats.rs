@@ -612,3 +612,103 @@ fn copc_is_refused_with_a_reason() {
     .unwrap_err();
     assert!(err.is_unsupported_format(), "{err}");
 }
+
+/// `--classes` / `classes=`: only the selected classes are filtered; the
+/// others keep every byte.
+#[test]
+fn only_selected_classes_are_filtered() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures");
+    let input = root.join("las/laspy_1.4_fmt6.las");
+    let dir = tempfile::tempdir().unwrap();
+    let output = dir.path().join("ground.las");
+    let out = bin()
+        .arg("filter")
+        .arg(&input)
+        .arg(&output)
+        .args(["--classes", "2,6"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let (CloudFile::Las(a), CloudFile::Las(b)) = (
+        read(&std::fs::read(&input).unwrap()),
+        read(&std::fs::read(&output).unwrap()),
+    ) else {
+        panic!("LAS")
+    };
+    let (mut selected, mut moved) = (0, 0);
+    for i in 0..a.len() {
+        if [2, 6].contains(&a.classification(i)) {
+            selected += 1;
+            moved += (a.record(i) != b.record(i)) as usize;
+        } else {
+            assert_eq!(
+                a.record(i),
+                b.record(i),
+                "point {i} of class {} was touched",
+                a.classification(i)
+            );
+        }
+    }
+    assert!(
+        selected > 500 && moved > selected * 9 / 10,
+        "{moved} of {selected} selected moved"
+    );
+    // A cloud without classification cannot be selected from.
+    let ply = dir.path().join("plain.ply");
+    std::fs::write(
+        &ply,
+        hybridpf_pointcloud::ply::write_ply(
+            &PointCloud::from_positions(sphere_with_strays(500, 0)),
+            None,
+        ),
+    )
+    .unwrap();
+    let out = bin()
+        .arg("filter")
+        .arg(&ply)
+        .arg(dir.path().join("o.ply"))
+        .args(["--classes", "2"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("no classification"));
+    // Over HTTP.
+    let s = start();
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    rt.block_on(async {
+        let body = std::fs::read(&input).unwrap();
+        let (status, _, out) = post(
+            &format!("{}/filter?classes=2,6", s.http),
+            body.clone(),
+            "application/vnd.las",
+        )
+        .await;
+        assert_eq!(status, 200, "{}", String::from_utf8_lossy(&out));
+        let CloudFile::Las(c) = read(&out) else {
+            panic!()
+        };
+        for i in 0..a.len() {
+            if ![2, 6].contains(&a.classification(i)) {
+                assert_eq!(a.record(i), c.record(i));
+            }
+        }
+        assert_eq!(
+            post(
+                &format!("{}/filter?classes=x", s.http),
+                body,
+                "application/vnd.las"
+            )
+            .await
+            .0,
+            400
+        );
+    });
+}

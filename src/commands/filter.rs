@@ -8,7 +8,7 @@ use hybridpf_engine::{
 };
 use hybridpf_model::StepSchedule;
 use hybridpf_pointcloud::outliers::{
-    NOISE_CLASS, OutlierAction, OutlierOptions, StatisticalOutliers, inliers,
+    NOISE_CLASS, OutlierAction, OutlierOptions, StatisticalOutliers,
 };
 use hybridpf_pointcloud::ply::ReadLimits;
 use hybridpf_pointcloud::{Encoding, Format as CloudFormat};
@@ -77,6 +77,11 @@ pub struct FilterArgs {
     /// property in PLY/PCD). 7 is ASPRS "low noise"; LAS 1.4 formats 6–10 also take 18 ("high noise").
     #[arg(long, env = "HYBRIDPF_OUTLIER_CLASS", default_value_t = NOISE_CLASS)]
     pub outlier_class: u8,
+    /// Filter only the points of these classes (LAS classification, or a
+    /// PLY/PCD classification property), e.g. `2,6` for ground and
+    /// buildings: the others are held where they are and no patch sees them.
+    #[arg(long, env = "HYBRIDPF_CLASSES", value_delimiter = ',')]
+    pub classes: Option<Vec<u8>>,
     /// Extra per-point output: `displacement`, the length of each point's move
     /// (PLY/PCD property, LAS extra bytes).
     #[arg(long, env = "HYBRIDPF_EMIT", value_parser = ["displacement"])]
@@ -195,11 +200,21 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
     let mut cloud = read_cloud(&args.input, &limits, args.input_format)?;
     let total = cloud.point_count();
     let original = cloud.take_positions();
-    let flags = outlier_options.flag(&original);
-    let to_filter = match &flags {
-        Some(f) => inliers(&original, f),
-        None => original.clone(),
-    };
+    let selection = cloud
+        .select(&original, &outlier_options, args.classes.as_deref())
+        .map_err(|source| CliError::Format {
+            path: args.input.clone(),
+            source,
+        })?;
+    let to_filter = selection.to_filter(&original);
+    if args.classes.is_some() {
+        eprintln!(
+            "classes {:?}: {} of {} points selected",
+            args.classes.as_deref().unwrap_or_default(),
+            to_filter.len(),
+            original.len()
+        );
+    }
     let config = PatchConfig {
         patch_size: args.patch_size,
         coverage: args.coverage,
@@ -304,7 +319,7 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
     let report = cloud
         .apply_filtered(
             &original,
-            flags.as_deref(),
+            &selection,
             filtered,
             &outlier_options,
             args.emit.is_some(),

@@ -10,7 +10,7 @@ use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use axum::routing::{get, post};
 use http_body_util::BodyExt;
-use hybridpf_pointcloud::outliers::{OutlierAction, OutlierOptions, inliers};
+use hybridpf_pointcloud::outliers::{OutlierAction, OutlierOptions};
 use hybridpf_pointcloud::ply::ReadLimits;
 use hybridpf_pointcloud::{CloudFile, FilterReport, Format};
 use tracing::{Instrument, info, info_span, warn};
@@ -110,6 +110,21 @@ async fn info_handler(State(state): State<Arc<AppState>>) -> Response {
 pub(super) struct FileOptions {
     pub(super) outliers: OutlierOptions,
     pub(super) displacement: bool,
+    /// `classes=2,6`: filter only these classes (up to 8 codes).
+    pub(super) classes: Option<ClassList>,
+}
+
+/// A short list of class codes, `Copy` like the other options.
+#[derive(Clone, Copy, Debug, Default)]
+pub(super) struct ClassList {
+    codes: [u8; 8],
+    len: usize,
+}
+
+impl ClassList {
+    pub(super) fn as_slice(&self) -> &[u8] {
+        &self.codes[..self.len]
+    }
 }
 
 pub(super) fn parse_query(
@@ -165,6 +180,27 @@ pub(super) fn parse_query(
                 file.outliers.class = value.parse().map_err(|_| {
                     ServiceError::Malformed(format!("outlier_class '{value}' is not 0–255"))
                 })?;
+            }
+            "classes" => {
+                let mut list = ClassList::default();
+                for code in value.split(',').filter(|c| !c.is_empty()) {
+                    let c: u8 = code.parse().map_err(|_| {
+                        ServiceError::Malformed(format!(
+                            "classes: '{code}' is not a class code 0–255"
+                        ))
+                    })?;
+                    if list.len == list.codes.len() {
+                        return Err(ServiceError::Malformed("classes: at most 8 codes".into()));
+                    }
+                    list.codes[list.len] = c;
+                    list.len += 1;
+                }
+                if list.len == 0 {
+                    return Err(ServiceError::Malformed(
+                        "classes: no class code given".into(),
+                    ));
+                }
+                file.classes = Some(list);
             }
             "emit" if value == "displacement" => file.displacement = true,
             "emit" => {
@@ -328,24 +364,22 @@ async fn handle_filter(
     };
     // Decoding and the outlier test (a k-d tree over the cloud) run off the
     // async workers.
-    let (mut cloud, points, original, flags) = tokio::task::spawn_blocking(move || {
+    let (mut cloud, points, original, selection) = tokio::task::spawn_blocking(move || {
         let mut cloud = CloudFile::read(&bytes, &limits, declared)?;
         let points = cloud.point_count();
         let original = cloud.take_positions();
-        let flags = file.outliers.flag(&original);
-        Ok::<_, ServiceError>((cloud, points, original, flags))
+        let classes = file.classes.as_ref().map(ClassList::as_slice);
+        let selection = cloud.select(&original, &file.outliers, classes)?;
+        Ok::<_, ServiceError>((cloud, points, original, selection))
     })
     .await
     .map_err(|e| ServiceError::Internal(e.to_string()))??;
-    let to_filter = match &flags {
-        Some(f) => inliers(&original, f),
-        None => original.clone(),
-    };
+    let to_filter = selection.to_filter(&original);
     let (filtered, timings) = state.filter(to_filter, options).await?;
     let (written, report) = tokio::task::spawn_blocking(move || {
         let report = cloud.apply_filtered(
             &original,
-            flags.as_deref(),
+            &selection,
             filtered,
             &file.outliers,
             file.displacement,

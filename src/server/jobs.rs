@@ -20,7 +20,6 @@ use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 use axum::body::Body;
 use http_body_util::BodyExt;
 use hybridpf_engine::tiles::{TileConfig, plan_tiles};
-use hybridpf_pointcloud::outliers::inliers;
 use hybridpf_pointcloud::ply::ReadLimits;
 use hybridpf_pointcloud::{CloudFile, Format};
 use serde::{Deserialize, Serialize};
@@ -441,20 +440,18 @@ impl Jobs {
             max_points: self.config.max_points,
         };
         let input = dir.join("input");
-        let (mut cloud, original, flags) = tokio::task::spawn_blocking(move || {
+        let (mut cloud, original, selection) = tokio::task::spawn_blocking(move || {
             let bytes = std::fs::read(&input)
                 .map_err(|e| ServiceError::Internal(format!("job input: {e}")))?;
             let mut cloud = CloudFile::read(&bytes, &limits, declared)?;
             let original = cloud.take_positions();
-            let flags = file.outliers.flag(&original);
-            Ok::<_, ServiceError>((cloud, original, flags))
+            let classes = file.classes.as_ref().map(|c| c.as_slice());
+            let selection = cloud.select(&original, &file.outliers, classes)?;
+            Ok::<_, ServiceError>((cloud, original, selection))
         })
         .await
         .map_err(|e| ServiceError::Internal(e.to_string()))??;
-        let to_filter = match &flags {
-            Some(f) => inliers(&original, f),
-            None => original.clone(),
-        };
+        let to_filter = selection.to_filter(&original);
         if to_filter.is_empty() {
             return Err(ServiceError::Malformed(
                 "the cloud has no points to filter".into(),
@@ -519,7 +516,7 @@ impl Jobs {
         let bytes = tokio::task::spawn_blocking(move || {
             cloud.apply_filtered(
                 &original,
-                flags.as_deref(),
+                &selection,
                 filtered,
                 &file.outliers,
                 file.displacement,

@@ -238,11 +238,10 @@ impl CloudFile {
         }
     }
 
-    /// Every point in the file, those that are not filtered included (PLY
-    /// and LAS count their positions: call before taking them).
+    /// Every point in the file, those that are not filtered included.
     pub fn point_count(&self) -> usize {
         match self {
-            CloudFile::Ply(c) => c.len(),
+            CloudFile::Ply(c) => c.vertex().count,
             CloudFile::Las(c) => c.len(),
             CloudFile::Pcd(c) => c.len(),
         }
@@ -374,6 +373,75 @@ impl CloudFile {
     }
 }
 
+/// Which points a request filters: the outlier test's flags (when it runs)
+/// and every point held back (outliers, classes not selected).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Selection {
+    pub flags: Option<Vec<bool>>,
+    pub held: Option<Vec<bool>>,
+}
+
+impl Selection {
+    /// The positions to filter, in order.
+    pub fn to_filter(&self, original: &[[f64; 3]]) -> Vec<[f64; 3]> {
+        match &self.held {
+            Some(h) => crate::outliers::inliers(original, h),
+            None => original.to_vec(),
+        }
+    }
+}
+
+impl CloudFile {
+    /// The selection for `original` (the positions as taken from this
+    /// file): the outlier test if `outliers` asks for it, and the classes
+    /// to filter if `classes` is given (the others are held as they are).
+    pub fn select(
+        &self,
+        original: &[[f64; 3]],
+        outliers: &crate::outliers::OutlierOptions,
+        classes: Option<&[u8]>,
+    ) -> Result<Selection, FormatError> {
+        let of = classes.map(|_| self.classes()).transpose()?;
+        let flags = outliers.flag(original);
+        let held =
+            crate::outliers::held(flags.as_deref(), of.as_deref().zip(classes), original.len());
+        Ok(Selection { flags, held })
+    }
+
+    /// The class code of each entry of `positions()`: LAS classification,
+    /// or a PLY/PCD `classification` (or `class`, `label`) property.
+    pub fn classes(&self) -> Result<Vec<u8>, FormatError> {
+        const NAMES: [&str; 3] = ["classification", "class", "label"];
+        let missing = || {
+            FormatError::Edit(
+                "the cloud has no classification to select classes by (LAS classification, or a classification/class/label property)".into(),
+            )
+        };
+        match self {
+            CloudFile::Las(c) => Ok((0..c.len()).map(|i| c.classification(i)).collect()),
+            CloudFile::Ply(c) => {
+                let p = NAMES
+                    .iter()
+                    .find_map(|n| c.vertex().property(n))
+                    .ok_or_else(missing)?;
+                (0..c.vertex().count)
+                    .map(|i| p.scalar_f64(i).map(|v| v as u8).ok_or_else(missing))
+                    .collect()
+            }
+            CloudFile::Pcd(c) => {
+                let name = NAMES
+                    .iter()
+                    .find(|n| c.field(n).is_some())
+                    .ok_or_else(missing)?;
+                c.position_rows
+                    .iter()
+                    .map(|&r| c.scalar(name, r).map(|v| v as u8).ok_or_else(missing))
+                    .collect()
+            }
+        }
+    }
+}
+
 /// What [`CloudFile::apply_filtered`] did besides moving points.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct FilterReport {
@@ -385,19 +453,22 @@ pub struct FilterReport {
 
 impl CloudFile {
     /// Puts a filter's result into the file: `original` are the positions as
-    /// read, `flags` the outlier test's (if it ran), `filtered` one position
-    /// per inlier. Outliers keep their place, then are classified or removed
-    /// as `outliers` says; with `displacement`, each point's move is added.
+    /// read, `held` the points that were not filtered (outliers, classes not
+    /// selected), `flags` the outlier test's (if it ran), `filtered` one
+    /// position per point not held. Held points keep their place; outliers
+    /// are then classified or removed as `outliers` says; with
+    /// `displacement`, each point's move is added.
     pub fn apply_filtered(
         &mut self,
         original: &[[f64; 3]],
-        flags: Option<&[bool]>,
+        selection: &Selection,
         filtered: Vec<[f64; 3]>,
         outliers: &crate::outliers::OutlierOptions,
         displacement: bool,
     ) -> Result<FilterReport, FormatError> {
         use crate::outliers::{OutlierAction, merge_inliers};
-        let positions = match flags {
+        let flags = selection.flags.as_deref();
+        let positions = match selection.held.as_deref() {
             Some(f) => {
                 let mut p = original.to_vec();
                 merge_inliers(&mut p, f, &filtered);

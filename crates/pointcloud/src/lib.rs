@@ -22,6 +22,6 @@ pub mod outliers;
 pub mod pcd;
 pub mod sampling;
 
-pub use format::{CloudFile, FilterReport, Format, FormatError, Written};
+pub use format::{CloudFile, FilterReport, Format, FormatError, Selection, Written};
 pub use mesh::TriangleMesh;
 pub use neighbours::KdIndex;

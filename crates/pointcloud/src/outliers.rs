@@ -123,6 +123,26 @@ impl OutlierOptions {
     }
 }
 
+/// Points held out of filtering: flagged outliers, and points whose class is
+/// not among `classes` (when given). `None` when nothing is held.
+pub fn held(
+    flags: Option<&[bool]>,
+    classes: Option<(&[u8], &[u8])>,
+    n: usize,
+) -> Option<Vec<bool>> {
+    if flags.is_none() && classes.is_none() {
+        return None;
+    }
+    Some(
+        (0..n)
+            .map(|i| {
+                flags.is_some_and(|f| f[i])
+                    || classes.is_some_and(|(of, keep)| !keep.contains(&of[i]))
+            })
+            .collect(),
+    )
+}
+
 /// The points not flagged, in order.
 pub fn inliers(points: &[[f64; 3]], flags: &[bool]) -> Vec<[f64; 3]> {
     points

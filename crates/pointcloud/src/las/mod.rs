@@ -44,12 +44,14 @@ pub struct LasCloud {
 }
 
 impl LasCloud {
+    /// Points in the file (counted from the records, so also while the
+    /// positions are taken out for filtering).
     pub fn len(&self) -> usize {
-        self.positions.len()
+        self.records.len() / self.header.record_length as usize
     }
 
     pub fn is_empty(&self) -> bool {
-        self.positions.is_empty()
+        self.records.is_empty()
     }
 
     /// True for LAZ (LASzip-compressed point records).

@@ -128,6 +128,42 @@ impl PcdCloud {
         }
     }
 
+    /// The first value of field `name` at `row`, as f64.
+    pub fn scalar(&self, name: &str, row: usize) -> Option<f64> {
+        let index = self.fields.iter().position(|f| f.name == name)?;
+        let f = &self.fields[index];
+        match &self.body {
+            Body::Records(r) => {
+                let at = row * self.point_size() + f.offset;
+                let b = r.get(at..at + f.size)?;
+                Some(match (f.kind, f.size) {
+                    (FieldKind::Float, 4) => f32::from_le_bytes(b.try_into().ok()?) as f64,
+                    (FieldKind::Float, _) => f64::from_le_bytes(b.try_into().ok()?),
+                    (FieldKind::Unsigned, n) => {
+                        let mut w = [0u8; 8];
+                        w[..n].copy_from_slice(b);
+                        u64::from_le_bytes(w) as f64
+                    }
+                    (FieldKind::Signed, n) => {
+                        let mut w = [0u8; 8];
+                        w[..n].copy_from_slice(b);
+                        let shift = 64 - 8 * n as u32;
+                        ((i64::from_le_bytes(w) << shift) >> shift) as f64
+                    }
+                })
+            }
+            Body::Ascii { text, lines } => {
+                let (s, e) = *lines.get(row)?;
+                let token: usize = self.fields[..index].iter().map(|f| f.count).sum();
+                let (ts, te) = read::token_spans(&text[s..e]).nth(token)?;
+                std::str::from_utf8(&text[s + ts..s + te])
+                    .ok()?
+                    .parse()
+                    .ok()
+            }
+        }
+    }
+
     pub fn field(&self, name: &str) -> Option<&PcdField> {
         self.fields.iter().find(|f| f.name == name)
     }
