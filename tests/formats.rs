@@ -29,6 +29,23 @@ fn fixtures() -> Vec<PathBuf> {
     files
 }
 
+/// `hybridpf filter INPUT OUTPUT ARGS…`, which must succeed.
+fn filter_ok(input: &Path, output: &Path, args: &[&str]) {
+    let out = bin()
+        .arg("filter")
+        .arg(input)
+        .arg(output)
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}: {}",
+        input.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
 fn read(bytes: &[u8]) -> CloudFile {
     CloudFile::read(bytes, &ReadLimits::default(), None).unwrap()
 }
@@ -81,25 +98,17 @@ fn every_fixture_passes_the_cli_unchanged() {
     let dir = tempfile::tempdir().unwrap();
     for input in fixtures() {
         let output = dir.path().join(input.file_name().unwrap());
-        let out = bin()
-            .arg("filter")
-            .arg(&input)
-            .arg(&output)
-            .args([
+        filter_ok(
+            &input,
+            &output,
+            &[
                 "--iterations",
                 "0",
                 "--patch-size",
                 "64",
                 "--coverage",
                 "1.5",
-            ])
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}: {}",
-            input.display(),
-            String::from_utf8_lossy(&out.stderr)
+            ],
         );
         assert_same(
             &std::fs::read(&input).unwrap(),
@@ -205,17 +214,7 @@ fn georeferenced_las_keeps_attributes_and_millimetre_precision() {
     let input = root.join("laspy_1.4_fmt7_extra.las");
     let dir = tempfile::tempdir().unwrap();
     let output = dir.path().join("out.las");
-    let out = bin()
-        .arg("filter")
-        .arg(&input)
-        .arg(&output)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    filter_ok(&input, &output, &[]);
     let (a, b) = (
         read(&std::fs::read(&input).unwrap()),
         read(&std::fs::read(&output).unwrap()),
@@ -254,17 +253,7 @@ fn georeferenced_las_keeps_attributes_and_millimetre_precision() {
     );
     let cloud = PointCloud::from_positions_typed(local, f64_type);
     std::fs::write(&ply_in, hybridpf_pointcloud::ply::write_ply(&cloud, None)).unwrap();
-    let out = bin()
-        .arg("filter")
-        .arg(&ply_in)
-        .arg(&ply_out)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    filter_ok(&ply_in, &ply_out, &[]);
     let local_out = read(&std::fs::read(&ply_out).unwrap());
     let mut worst = 0.0f64;
     for (p, q) in b.positions.iter().zip(local_out.positions()) {
@@ -321,17 +310,7 @@ fn organized_pcd_keeps_its_grid_and_missing_returns() {
     for name in ["pcl_organized_binary.pcd", "pcl_organized_ascii.pcd"] {
         let input = root.join(name);
         let output = dir.path().join(name);
-        let out = bin()
-            .arg("filter")
-            .arg(&input)
-            .arg(&output)
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
+        filter_ok(&input, &output, &[]);
         let (a, b) = (
             read(&std::fs::read(&input).unwrap()),
             read(&std::fs::read(&output).unwrap()),
@@ -411,18 +390,7 @@ fn outliers_are_classified_or_removed_in_las_ply_and_pcd() {
     let CloudFile::Las(las) = las else { panic!() };
 
     let classified = dir.path().join("classified.las");
-    let out = bin()
-        .arg("filter")
-        .arg(&strays_las)
-        .arg(&classified)
-        .args(["--outliers", "classify"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    filter_ok(&strays_las, &classified, &["--outliers", "classify"]);
     let CloudFile::Las(c) = read(&std::fs::read(&classified).unwrap()) else {
         panic!()
     };
@@ -441,18 +409,7 @@ fn outliers_are_classified_or_removed_in_las_ply_and_pcd() {
     }
 
     let removed = dir.path().join("removed.laz");
-    let out = bin()
-        .arg("filter")
-        .arg(&strays_las)
-        .arg(&removed)
-        .args(["--outliers", "remove"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    filter_ok(&strays_las, &removed, &["--outliers", "remove"]);
     let CloudFile::Las(r) = read(&std::fs::read(&removed).unwrap()) else {
         panic!()
     };
@@ -468,24 +425,17 @@ fn outliers_are_classified_or_removed_in_las_ply_and_pcd() {
     let cloud = PointCloud::from_positions(sphere_with_strays(3000, 30));
     std::fs::write(&ply, hybridpf_pointcloud::ply::write_ply(&cloud, None)).unwrap();
     let out_ply = dir.path().join("out.ply");
-    let out = bin()
-        .arg("filter")
-        .arg(&ply)
-        .arg(&out_ply)
-        .args([
+    filter_ok(
+        &ply,
+        &out_ply,
+        &[
             "--outliers",
             "classify",
             "--outlier-class",
             "18",
             "--emit",
             "displacement",
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
+        ],
     );
     let CloudFile::Ply(p) = read(&std::fs::read(&out_ply).unwrap()) else {
         panic!()
@@ -517,18 +467,7 @@ fn outliers_are_classified_or_removed_in_las_ply_and_pcd() {
     let strays_pcd = dir.path().join("grid.pcd");
     std::fs::write(&strays_pcd, hybridpf_pointcloud::pcd::write_pcd(&grid)).unwrap();
     let out_pcd = dir.path().join("grid-out.pcd");
-    let out = bin()
-        .arg("filter")
-        .arg(&strays_pcd)
-        .arg(&out_pcd)
-        .args(["--outliers", "remove"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    filter_ok(&strays_pcd, &out_pcd, &["--outliers", "remove"]);
     let CloudFile::Pcd(g) = read(&std::fs::read(&out_pcd).unwrap()) else {
         panic!()
     };
@@ -621,18 +560,7 @@ fn only_selected_classes_are_filtered() {
     let input = root.join("las/laspy_1.4_fmt6.las");
     let dir = tempfile::tempdir().unwrap();
     let output = dir.path().join("ground.las");
-    let out = bin()
-        .arg("filter")
-        .arg(&input)
-        .arg(&output)
-        .args(["--classes", "2,6"])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    filter_ok(&input, &output, &["--classes", "2,6"]);
     let (CloudFile::Las(a), CloudFile::Las(b)) = (
         read(&std::fs::read(&input).unwrap()),
         read(&std::fs::read(&output).unwrap()),

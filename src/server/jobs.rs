@@ -479,12 +479,7 @@ impl Jobs {
             if cancelled.load(Ordering::SeqCst) {
                 return Err(ServiceError::Unavailable("cancelled".into()));
             }
-            let members: Vec<[f64; 3]> = tile
-                .core
-                .iter()
-                .chain(&tile.halo)
-                .map(|&i| positions[i as usize])
-                .collect();
+            let members = tile.members(&positions);
             let out = loop {
                 match state
                     .filter_core(members.clone(), tile.core.len(), options)

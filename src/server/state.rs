@@ -99,12 +99,7 @@ impl AppState {
             .await
             .map_err(|e| ServiceError::Internal(e.to_string()))?;
         let requests = plan.iter().map(|tile| {
-            let members: Vec<[f64; 3]> = tile
-                .core
-                .iter()
-                .chain(&tile.halo)
-                .map(|&i| points[i as usize])
-                .collect();
+            let members = tile.members(&points);
             self.filter_core(members, tile.core.len(), options)
         });
         let answers = futures_util::future::try_join_all(requests).await?;

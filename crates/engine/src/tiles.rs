@@ -46,6 +46,18 @@ pub struct Tile {
     pub halo: Vec<u32>,
 }
 
+impl Tile {
+    /// The tile's points, core first then halo: what a tile is filtered as
+    /// (with `core.len()` as the core).
+    pub fn members(&self, points: &[[f64; 3]]) -> Vec<[f64; 3]> {
+        self.core
+            .iter()
+            .chain(&self.halo)
+            .map(|&i| points[i as usize])
+            .collect()
+    }
+}
+
 /// Splits `points` into tiles (a single tile when they fit in one).
 pub fn plan_tiles(points: &[[f64; 3]], tiles: &TileConfig, patch: &PatchConfig) -> Vec<Tile> {
     let all: Vec<u32> = (0..points.len() as u32).collect();
@@ -153,12 +165,7 @@ pub fn filter_positions_tiled(
     let mut out = points.to_vec();
     let mut planned = Vec::with_capacity(plan.len());
     for tile in &plan {
-        let members: Vec<[f64; 3]> = tile
-            .core
-            .iter()
-            .chain(&tile.halo)
-            .map(|&i| points[i as usize])
-            .collect();
+        let members = tile.members(&points);
         let core = tile.core.len();
         let (filtered, steps) = filter_core(
             &members,
