@@ -10,7 +10,12 @@ fuzz_target!(
         // checks in this build) into errors, so those may unwind; any other
         // panic is a finding.
         std::panic::set_hook(Box::new(|info| {
-            let in_laz = info.location().is_some_and(|l| l.file().contains("/laz-"));
+            // Inlined library code (an overflowing `sum`) reports core's
+            // location; the backtrace still names laz-rs's source.
+            let in_laz = info.location().is_some_and(|l| l.file().contains("/laz-"))
+                || std::backtrace::Backtrace::force_capture()
+                    .to_string()
+                    .contains("/laz-0.");
             if !in_laz {
                 eprintln!("{info}");
                 std::process::abort();

@@ -205,11 +205,44 @@ fn check_chunk_table(data: &[u8], header: &LasHeader, chunk_size: u32) -> Result
     Ok(())
 }
 
+/// The chunk table, read once here so that its entries can be checked: the
+/// chunks' bytes must fit in the file (laz-rs sums them unchecked to seek).
+fn read_chunk_table(
+    data: &[u8],
+    header: &LasHeader,
+    vlr: &laz::LazVlr,
+) -> Result<laz::laszip::ChunkTable, LasError> {
+    let bad = |m: String| LasError::Laz(m);
+    let table = catch_unwind(AssertUnwindSafe(|| {
+        let mut cursor = Cursor::new(data);
+        cursor.set_position(header.offset_to_point_data as u64);
+        laz::laszip::ChunkTable::read_from(&mut cursor, vlr)
+    }))
+    .map_err(|_| bad("the chunk table is corrupt".into()))?
+    .map_err(|e| bad(format!("chunk table: {e}")))?;
+    let total = table
+        .as_ref()
+        .iter()
+        .try_fold(0u64, |sum, c| sum.checked_add(c.byte_count));
+    if total.is_none_or(|t| t > data.len() as u64) {
+        return Err(bad(format!(
+            "the chunk table's {} chunks hold more bytes than the file",
+            table.len()
+        )));
+    }
+    Ok(table)
+}
+
 /// LAS 1.4 layered chunks (formats 6–10) declare each layer's byte size, and
 /// laz-rs allocates that much before reading it: every declared size is
 /// checked against its chunk's size in the chunk table first, so a small file
 /// cannot make the reader allocate gigabytes.
-fn check_layer_sizes(data: &[u8], header: &LasHeader, vlr: &laz::LazVlr) -> Result<(), LasError> {
+fn check_layer_sizes(
+    data: &[u8],
+    header: &LasHeader,
+    vlr: &laz::LazVlr,
+    table: &laz::laszip::ChunkTable,
+) -> Result<(), LasError> {
     use laz::LazItemType as T;
     let mut layers = 0usize;
     let mut layered = false;
@@ -229,15 +262,6 @@ fn check_layer_sizes(data: &[u8], header: &LasHeader, vlr: &laz::LazVlr) -> Resu
         return Ok(());
     }
     let bad = |m: String| LasError::Laz(m);
-    let table = catch_unwind(AssertUnwindSafe(|| {
-        let mut cursor = Cursor::new(data);
-        cursor.set_position(header.offset_to_point_data as u64);
-        laz::laszip::ChunkTable::read_from(&mut cursor, vlr)
-    }))
-    .map_err(|_| bad("the chunk table is corrupt".into()))?
-    .map_err(|e| bad(format!("chunk table: {e}")))?;
-    // A chunk without a table entry (a short or missing table) is bounded by
-    // the rest of the file, and no chunk after it can be located.
     let entries = table.as_ref();
     let needed = if vlr.uses_variable_size_chunks() {
         1
@@ -293,7 +317,8 @@ fn decompress(data: &[u8], header: &LasHeader, payload: &[u8]) -> Result<Vec<u8>
         )));
     }
     check_chunk_table(data, header, vlr.chunk_size())?;
-    check_layer_sizes(data, header, &vlr)?;
+    let table = read_chunk_table(data, header, &vlr)?;
+    check_layer_sizes(data, header, &vlr, &table)?;
     // laz-rs indexes its input on trust in places; a malformed stream must
     // come back as an error, never take the process down.
     let decoded = catch_unwind(AssertUnwindSafe(|| -> Result<Vec<u8>, LasError> {
