@@ -206,13 +206,14 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
             path: args.input.clone(),
             source,
         })?;
-    let to_filter = selection.to_filter(&original);
+    let read = original.len();
+    let (to_filter, original) = selection.split(original, args.emit.is_some());
     if args.classes.is_some() {
         eprintln!(
             "classes {:?}: {} of {} points selected",
             args.classes.as_deref().unwrap_or_default(),
             to_filter.len(),
-            original.len()
+            read
         );
     }
     let config = PatchConfig {
@@ -312,7 +313,7 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
             planned.iterations
         );
     }
-    let skipped = total - original.len();
+    let skipped = total - read;
     if skipped > 0 {
         eprintln!("{skipped} points without finite coordinates were kept as they were");
     }
@@ -332,15 +333,11 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
         OutlierAction::Keep => {}
         OutlierAction::Classify => eprintln!(
             "outliers: {} of {} points classified {} (left in place, not filtered)",
-            report.outliers,
-            original.len(),
-            outlier_options.class
+            report.outliers, read, outlier_options.class
         ),
-        OutlierAction::Remove => eprintln!(
-            "outliers: {} of {} points removed",
-            report.removed,
-            original.len()
-        ),
+        OutlierAction::Remove => {
+            eprintln!("outliers: {} of {} points removed", report.removed, read)
+        }
     }
     let report = write_cloud(
         &args.output,

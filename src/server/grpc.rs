@@ -258,9 +258,12 @@ impl DenoiserService {
             .await
             .map_err(|e| ServiceError::Internal(e.to_string()))?
         };
-        let to_filter = match &flags {
-            Some(f) => inliers(&points, f),
-            None => points.clone(),
+        // The originals are needed only to merge around outliers or to
+        // measure displacements; otherwise they go to the filter uncopied.
+        let (to_filter, points) = match &flags {
+            Some(f) => (inliers(&points, f), points),
+            None if displacement => (points.clone(), points),
+            None => (points, Vec::new()),
         };
         let (filtered, t) = state
             .filter(to_filter, options(req.options.as_ref()))

@@ -374,7 +374,7 @@ async fn handle_filter(
     })
     .await
     .map_err(|e| ServiceError::Internal(e.to_string()))??;
-    let to_filter = selection.to_filter(&original);
+    let (to_filter, original) = selection.split(original, file.displacement);
     let (filtered, timings) = state.filter(to_filter, options).await?;
     let (written, report) = tokio::task::spawn_blocking(move || {
         let report = cloud.apply_filtered(

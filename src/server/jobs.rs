@@ -451,7 +451,7 @@ impl Jobs {
         })
         .await
         .map_err(|e| ServiceError::Internal(e.to_string()))??;
-        let to_filter = selection.to_filter(&original);
+        let (to_filter, original) = selection.split(original, file.displacement);
         if to_filter.is_empty() {
             return Err(ServiceError::Malformed(
                 "the cloud has no points to filter".into(),

@@ -382,11 +382,20 @@ pub struct Selection {
 }
 
 impl Selection {
-    /// The positions to filter, in order.
-    pub fn to_filter(&self, original: &[[f64; 3]]) -> Vec<[f64; 3]> {
+    /// Splits the positions as read into (the positions to filter, the
+    /// originals [`CloudFile::apply_filtered`] needs). The originals are kept
+    /// only where points are held back or displacements are asked for;
+    /// otherwise they move into the first half uncopied and the second is
+    /// empty (the common case: no copy of a large cloud).
+    pub fn split(
+        &self,
+        original: Vec<[f64; 3]>,
+        displacement: bool,
+    ) -> (Vec<[f64; 3]>, Vec<[f64; 3]>) {
         match &self.held {
-            Some(h) => crate::outliers::inliers(original, h),
-            None => original.to_vec(),
+            Some(h) => (crate::outliers::inliers(&original, h), original),
+            None if displacement => (original.clone(), original),
+            None => (original, Vec::new()),
         }
     }
 }
@@ -453,7 +462,7 @@ pub struct FilterReport {
 
 impl CloudFile {
     /// Puts a filter's result into the file: `original` are the positions as
-    /// read, `held` the points that were not filtered (outliers, classes not
+    /// read (as [`Selection::split`] kept them: empty where not needed), `held` the points that were not filtered (outliers, classes not
     /// selected), `flags` the outlier test's (if it ran), `filtered` one
     /// position per point not held. Held points keep their place; outliers
     /// are then classified or removed as `outliers` says; with
