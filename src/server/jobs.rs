@@ -495,9 +495,7 @@ impl Jobs {
                     other => break other?.0,
                 }
             };
-            for (&i, p) in tile.core.iter().zip(&out) {
-                filtered[i as usize] = *p;
-            }
+            tile.scatter(&out, &mut filtered);
             done += tile.core.len() as u64;
             let elapsed = started.elapsed().as_secs_f64();
             let eta = elapsed / done as f64 * (total - done) as f64;

@@ -106,9 +106,7 @@ impl AppState {
         let mut out = points.to_vec();
         let mut timings = Timings::default();
         for (tile, (filtered, t)) in plan.iter().zip(answers) {
-            for (&i, p) in tile.core.iter().zip(&filtered) {
-                out[i as usize] = *p;
-            }
+            tile.scatter(&filtered, &mut out);
             timings.queue = timings.queue.max(t.queue);
             timings.inference = timings.inference.max(t.inference);
             timings.total = timings.total.max(t.total);

@@ -56,6 +56,14 @@ impl Tile {
             .map(|&i| points[i as usize])
             .collect()
     }
+
+    /// Writes a filtered tile's core results (the first `core.len()` of
+    /// `filtered`, as [`Tile::members`] ordered them) into `out`.
+    pub fn scatter(&self, filtered: &[[f64; 3]], out: &mut [[f64; 3]]) {
+        for (&i, p) in self.core.iter().zip(filtered) {
+            out[i as usize] = *p;
+        }
+    }
 }
 
 /// Splits `points` into tiles (a single tile when they fit in one).
@@ -176,9 +184,7 @@ pub fn filter_positions_tiled(
             batch,
             &mut |d, t| progress(done + core * d / t.max(1), total),
         )?;
-        for (&i, p) in tile.core.iter().zip(&filtered) {
-            out[i as usize] = *p;
-        }
+        tile.scatter(&filtered, &mut out);
         done += core;
         progress(done, total);
         planned.push(steps);
