@@ -53,6 +53,13 @@ if [[ $builder == 1 ]] && ! have rust:1.95-bookworm; then
     "$work/rust" "$mirror" >"$work/rust.log" 2>&1 || { tail -20 "$work/rust.log" >&2; exit 1; }
   mkdir -p "$work/rust/usr/local/rust"
   cp -a "$toolchain"/. "$work/rust/usr/local/rust/"
+  # The builder fetches crates: it trusts the certificate authorities the
+  # host added (a site's TLS-inspecting proxy, as on this project's CI,
+  # whose crates.io answers are signed by such a CA).
+  if compgen -G "/usr/local/share/ca-certificates/*.crt" >/dev/null; then
+    cp /usr/local/share/ca-certificates/*.crt "$work/rust/usr/local/share/ca-certificates/"
+    chroot "$work/rust" update-ca-certificates >/dev/null
+  fi
   tar -C "$work/rust" -c . | docker import \
     --change 'ENV PATH=/usr/local/rust/bin:/usr/local/sbin:/usr/local/bin:/usr/sbin:/usr/bin:/sbin:/bin' \
     --change 'ENV CARGO_HOME=/usr/local/cargo' --change 'CMD ["bash"]' - rust:1.95-bookworm
