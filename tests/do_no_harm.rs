@@ -100,10 +100,10 @@ fn thin_walls_between_holes_are_not_harmed() {
     check_shape("holes", &[0.0, 0.005, 0.01, 0.02]);
 }
 
-/// Not at 0.5 % yet: there the blade's P2M comes back slightly worse
-/// (0.213 → 0.220; CD 0.53 → 0.45), one of the three open 0.5 % cells in
-/// models/README.md.
+/// At 0.5 % the blade's P2M came back slightly worse (0.213 → 0.220) until
+/// quiet clouds took one velocity step and one score step instead of two
+/// score steps (`low_noise` in models/default.json).
 #[test]
 fn thin_blades_are_not_harmed() {
-    check_shape("blade", &[0.0, 0.01, 0.02]);
+    check_shape("blade", &[0.0, 0.005, 0.01, 0.02]);
 }

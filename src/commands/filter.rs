@@ -303,14 +303,24 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
     } else if let Some(level) = planned[0].cloud_level {
         let planned = &planned[0];
         let (lo, hi) = planned.level_range();
+        let velocity = planned.steps.first().map_or(0, |s| s.velocity_steps);
+        let plural = |n: usize| if n == 1 { "" } else { "s" };
+        let velocity = if velocity > 0 {
+            format!(
+                "{velocity} velocity step{} then ",
+                plural(velocity as usize)
+            )
+        } else {
+            String::new()
+        };
+        let score = format!("{} step{}", planned.iterations, plural(planned.iterations));
         eprintln!(
-            "alpha=auto: estimated noise {:.2} % of the bounding radius ({:.2}–{:.2} % over {} patches), median α {:.2}, {} steps",
+            "alpha=auto: estimated noise {:.2} % of the bounding radius ({:.2}–{:.2} % over {} patches), median α {:.2}, {velocity}{score}",
             level * 100.0,
             lo * 100.0,
             hi * 100.0,
             planned.steps.len(),
             planned.median_alpha(),
-            planned.iterations
         );
     }
     let skipped = total - read;

@@ -8,26 +8,37 @@ use axum::body::Body;
 use axum::extract::{DefaultBodyLimit, RawQuery, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
-use axum::routing::{get, post};
 use http_body_util::BodyExt;
 use hybridpf_pointcloud::outliers::{OutlierAction, OutlierOptions};
 use hybridpf_pointcloud::ply::ReadLimits;
 use hybridpf_pointcloud::{CloudFile, FilterReport, Format};
 use tracing::{Instrument, info, info_span, warn};
 
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
 use super::errors::ServiceError;
+use super::openapi::{self, ErrorBody, FilterQuery, JobAnswer};
 use super::state::{AppState, FilterOptions};
 
+/// The HTTP routes, each registered with its OpenAPI operation.
+fn routes() -> OpenApiRouter<Arc<AppState>> {
+    OpenApiRouter::with_openapi(openapi::base())
+        .routes(routes!(filter))
+        .routes(routes!(healthz))
+        .routes(routes!(readyz))
+        .routes(routes!(metrics))
+        .routes(routes!(info_handler))
+        .routes(routes!(create_job))
+        .routes(routes!(job_status, cancel_job))
+        .routes(routes!(job_result))
+        .routes(routes!(openapi::openapi_json))
+}
+
 pub fn router(state: Arc<AppState>) -> Router {
-    Router::new()
-        .route("/filter", post(filter))
-        .route("/healthz", get(|| async { "ok" }))
-        .route("/readyz", get(readyz))
-        .route("/metrics", get(metrics))
-        .route("/v1/info", get(info_handler))
-        .route("/v1/jobs", post(create_job))
-        .route("/v1/jobs/{id}", get(job_status).delete(cancel_job))
-        .route("/v1/jobs/{id}/result", get(job_result))
+    let (router, api) = routes().split_for_parts();
+    openapi::publish(&api);
+    router
         // Bodies are read in `read_body` under our own limit, chunk by chunk.
         .layer(DefaultBodyLimit::disable())
         .with_state(state)
@@ -35,7 +46,10 @@ pub fn router(state: Arc<AppState>) -> Router {
 
 fn error_response(err: &ServiceError, request_id: &str) -> Response {
     let m = err.mapping();
-    let body = serde_json::json!({ "error": err.public_message(), "error_type": m.error_type });
+    let body = ErrorBody {
+        error: err.public_message(),
+        error_type: m.error_type.to_string(),
+    };
     let mut resp = (
         StatusCode::from_u16(m.http).expect("valid status"),
         axum::Json(body),
@@ -51,6 +65,17 @@ fn error_response(err: &ServiceError, request_id: &str) -> Response {
     resp
 }
 
+/// Liveness: the process answers.
+#[utoipa::path(get, path = "/healthz", tag = "operations",
+    responses((status = 200, description = "Alive", body = String, content_type = "text/plain", example = "ok")))]
+async fn healthz() -> &'static str {
+    "ok"
+}
+
+/// Readiness: warmed up and not draining (503 while starting or after SIGTERM).
+#[utoipa::path(get, path = "/readyz", tag = "operations", responses(
+    (status = 200, description = "Ready", body = String, content_type = "text/plain", example = "ready"),
+    (status = 503, description = "Warming up or draining", body = String, content_type = "text/plain", example = "not ready")))]
 async fn readyz(State(state): State<Arc<AppState>>) -> Response {
     if state.is_ready() {
         "ready".into_response()
@@ -59,6 +84,9 @@ async fn readyz(State(state): State<Arc<AppState>>) -> Response {
     }
 }
 
+/// Prometheus metrics (text exposition format 0.0.4).
+#[utoipa::path(get, path = "/metrics", tag = "operations",
+    responses((status = 200, description = "Metrics", body = String, content_type = "text/plain; version=0.0.4")))]
 async fn metrics(State(state): State<Arc<AppState>>) -> Response {
     let mut text = state.engine.metrics.render();
     // The admission ledger: what autoscaling should follow (queued work in
@@ -78,6 +106,9 @@ async fn metrics(State(state): State<Arc<AppState>>) -> Response {
     ([(header::CONTENT_TYPE, "text/plain; version=0.0.4")], text).into_response()
 }
 
+/// The model, the limits, the patching, the formats and the jobs API of this server.
+#[utoipa::path(get, path = "/v1/info", tag = "operations",
+    responses((status = 200, description = "What this server runs and accepts", body = Object)))]
 async fn info_handler(State(state): State<Arc<AppState>>) -> Response {
     let counts = state.meta.config.parameter_counts();
     let q = state.engine.config();
@@ -151,12 +182,26 @@ pub(super) fn parse_query(
                         "alpha '{value}' is neither 'auto' nor a number"
                     ))
                 })?;
+                // Checked here, not only when the cloud is filtered, so a
+                // job is refused before anything is spooled.
+                if !(a.is_finite() && a > 0.0) {
+                    return Err(ServiceError::Malformed(
+                        "alpha must be a positive number or 'auto'".into(),
+                    ));
+                }
                 options.alpha = Some(a);
             }
             "iterations" => {
-                options.iterations = Some(value.parse().map_err(|_| {
+                let n: u32 = value.parse().map_err(|_| {
                     ServiceError::Malformed(format!("iterations '{value}' is not a count"))
-                })?);
+                })?;
+                if n > super::state::MAX_ITERATIONS {
+                    return Err(ServiceError::Malformed(format!(
+                        "iterations must be at most {}",
+                        super::state::MAX_ITERATIONS
+                    )));
+                }
+                options.iterations = Some(n);
             }
             "format" => {}
             "outliers" => {
@@ -265,6 +310,45 @@ fn declared_format(headers: &HeaderMap) -> Result<Option<Format>, ServiceError> 
     })
 }
 
+/// Denoises a point cloud: the same file comes back, every point moved onto
+/// the surface, every other property and the order unchanged.
+#[utoipa::path(post, path = "/filter", tag = "filter",
+    params(FilterQuery,
+        ("x-request-id" = Option<String>, Header, description = "Echoed back; made up when absent")),
+    request_body(description = "A point cloud: PLY (ascii or binary), LAS 1.0–1.4, LAZ or PCD v0.7. \
+        The bytes decide the format under application/octet-stream; a named type must match them.",
+        content(
+            (Vec<u8> = "application/octet-stream"),
+            (Vec<u8> = "application/ply"),
+            (Vec<u8> = "application/vnd.las"),
+            (Vec<u8> = "application/vnd.laszip"),
+            (Vec<u8> = "application/x-pcd"))),
+    responses(
+        (status = 200, description = "The filtered cloud, in the request's format and Content-Type",
+            content(
+                (Vec<u8> = "application/octet-stream"),
+                (Vec<u8> = "application/ply"),
+                (Vec<u8> = "application/vnd.las"),
+                (Vec<u8> = "application/vnd.laszip"),
+                (Vec<u8> = "application/x-pcd")),
+            headers(
+                ("x-point-count" = u64, description = "Points in the answer's input"),
+                ("x-queue-time" = f64, description = "Seconds the patches waited for the executor"),
+                ("x-inference-time" = f64, description = "Seconds of network time"),
+                ("x-total-time" = f64, description = "Seconds from the request to the answer"),
+                ("x-request-id" = String, description = "The request's id"),
+                ("x-unmovable-points" = u64, description = "LAS/LAZ: points whose move was under half the file's scale"),
+                ("x-outliers" = u64, description = "With outliers=classify|remove: points the outlier test flagged"),
+                ("x-removed-points" = u64, description = "With outliers=remove: points left out of the answer"))),
+        (status = 400, description = "Malformed cloud or query", body = ErrorBody),
+        (status = 413, description = "Over the body, header or point limit", body = ErrorBody),
+        (status = 415, description = "Not a format this server reads, or a Content-Type the body contradicts", body = ErrorBody),
+        (status = 429, description = "Refused for load: the admitted work would not finish in time",
+            body = ErrorBody, headers(("retry-after" = u64, description = "Seconds until the admitted work has drained enough"))),
+        (status = 500, description = "Internal error (details in the server log)", body = ErrorBody),
+        (status = 503, description = "Not ready, or draining after SIGTERM", body = ErrorBody),
+        (status = 504, description = "The request's deadline passed", body = ErrorBody),
+    ))]
 async fn filter(
     State(state): State<Arc<AppState>>,
     RawQuery(query): RawQuery,
@@ -411,15 +495,36 @@ fn json_response(status: StatusCode, value: serde_json::Value) -> Response {
 }
 
 fn job_json(r: &super::jobs::JobRecord) -> serde_json::Value {
-    let mut v = serde_json::to_value(r).unwrap_or_default();
-    v["url"] = format!("/v1/jobs/{}", r.id).into();
-    if r.state == super::jobs::JobState::Done {
-        v["result_url"] = format!("/v1/jobs/{}/result", r.id).into();
-    }
-    v
+    let answer = JobAnswer {
+        job: r.clone(),
+        url: format!("/v1/jobs/{}", r.id),
+        result_url: (r.state == super::jobs::JobState::Done)
+            .then(|| format!("/v1/jobs/{}/result", r.id)),
+    };
+    serde_json::to_value(answer).unwrap_or_default()
 }
 
-/// `POST /v1/jobs`: the body and query of `/filter`, answered 202 with the job.
+/// Submits a cloud as a job (the body and query of `/filter`): answered at
+/// once with 202; the cloud is filtered tile by tile in the background.
+#[utoipa::path(post, path = "/v1/jobs", tag = "jobs",
+    params(FilterQuery),
+    request_body(description = "A point cloud: PLY (ascii or binary), LAS 1.0–1.4, LAZ or PCD v0.7. \
+        The bytes decide the format under application/octet-stream; a named type must match them.",
+        content(
+            (Vec<u8> = "application/octet-stream"),
+            (Vec<u8> = "application/ply"),
+            (Vec<u8> = "application/vnd.las"),
+            (Vec<u8> = "application/vnd.laszip"),
+            (Vec<u8> = "application/x-pcd"))),
+    responses(
+        (status = 202, description = "Accepted", body = JobAnswer,
+            headers(("location" = String, description = "The job's status URL"))),
+        (status = 400, description = "Malformed query", body = ErrorBody),
+        (status = 413, description = "Over the spool's quota or the job size limit", body = ErrorBody),
+        (status = 415, description = "A Content-Type this server does not read", body = ErrorBody),
+        (status = 500, description = "Internal error", body = ErrorBody),
+        (status = 503, description = "Not ready, or the jobs API is off", body = ErrorBody),
+    ))]
 async fn create_job(
     State(state): State<Arc<AppState>>,
     RawQuery(query): RawQuery,
@@ -457,6 +562,14 @@ async fn create_job(
     }
 }
 
+/// A job's state and progress.
+#[utoipa::path(get, path = "/v1/jobs/{id}", tag = "jobs",
+    params(("id" = String, Path, description = "The job's id")),
+    responses(
+        (status = 200, description = "The job", body = JobAnswer),
+        (status = 404, description = "No such job", body = ErrorBody),
+        (status = 503, description = "The jobs API is off", body = ErrorBody),
+    ))]
 async fn job_status(
     State(state): State<Arc<AppState>>,
     axum::extract::Path(id): axum::extract::Path<String>,
@@ -470,6 +583,14 @@ async fn job_status(
     }
 }
 
+/// Cancels a job (a finished one stays as it is) and answers its state.
+#[utoipa::path(delete, path = "/v1/jobs/{id}", tag = "jobs",
+    params(("id" = String, Path, description = "The job's id")),
+    responses(
+        (status = 200, description = "The job", body = JobAnswer),
+        (status = 404, description = "No such job", body = ErrorBody),
+        (status = 503, description = "The jobs API is off", body = ErrorBody),
+    ))]
 async fn cancel_job(
     State(state): State<Arc<AppState>>,
     axum::extract::Path(id): axum::extract::Path<String>,
@@ -483,6 +604,22 @@ async fn cancel_job(
     }
 }
 
+/// A finished job's filtered cloud, in the submitted Content-Type.
+#[utoipa::path(get, path = "/v1/jobs/{id}/result", tag = "jobs",
+    params(("id" = String, Path, description = "The job's id")),
+    responses(
+        (status = 200, description = "The filtered cloud",
+            content(
+                (Vec<u8> = "application/octet-stream"),
+                (Vec<u8> = "application/ply"),
+                (Vec<u8> = "application/vnd.las"),
+                (Vec<u8> = "application/vnd.laszip"),
+                (Vec<u8> = "application/x-pcd"))),
+        (status = 409, description = "Not done (queued, running, failed or cancelled)", body = ErrorBody),
+        (status = 500, description = "Internal error", body = ErrorBody),
+        (status = 404, description = "No such job", body = ErrorBody),
+        (status = 503, description = "The jobs API is off", body = ErrorBody),
+    ))]
 async fn job_result(
     State(state): State<Arc<AppState>>,
     axum::extract::Path(id): axum::extract::Path<String>,

@@ -4,6 +4,7 @@ pub mod errors;
 pub mod grpc;
 pub mod http;
 pub mod jobs;
+pub mod openapi;
 pub mod state;
 
 use std::net::SocketAddr;

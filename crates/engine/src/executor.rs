@@ -178,12 +178,18 @@ mod tests {
                 .collect()
         };
         let patches: Vec<Vec<[f32; 3]>> = (0..5).map(|p| patch(p as f32)).collect();
-        // Different steps per patch, one of them bounded.
+        // Different steps per patch, one of them bounded, two with
+        // different numbers of velocity steps.
         let steps: Vec<PatchStep> = (0..5)
             .map(|p| PatchStep {
                 alpha: 0.5 + 0.2 * p as f32,
                 max_displacement: if p == 3 { 0.01 } else { f32::INFINITY },
                 scale: if p == 1 { 2.0 } else { 1.0 },
+                velocity_steps: match p {
+                    2 => 2,
+                    4 => 1,
+                    _ => 0,
+                },
             })
             .collect();
         let batched = denoiser.denoise(&patches, 2, &steps).unwrap();

@@ -160,6 +160,8 @@ pub fn plan_steps(points: &[[f64; 3]], plan: &PatchPlan, rule: &StepRule) -> Pla
             // each patch's own level.
             let schedule = schedule_for(table.as_ref(), cloud_level, points.len(), *iterations);
             let iterations = schedule.iterations;
+            // Like α, the steps follow the whole cloud's level.
+            let velocity_steps = table.as_ref().map_or(0, |t| t.velocity_steps(cloud_level));
             let steps = levels
                 .iter()
                 .map(|&level| match field {
@@ -167,6 +169,7 @@ pub fn plan_steps(points: &[[f64; 3]], plan: &PatchPlan, rule: &StepRule) -> Pla
                     None => PatchStep::unbounded(schedule.alpha),
                     Some(_) => PatchStep {
                         alpha: schedule.alpha,
+                        velocity_steps,
                         max_displacement: bound.map_or(f32::INFINITY, |b| (b * level) as f32),
                         scale: table
                             .as_ref()

@@ -46,6 +46,7 @@ pub static PAPER_SCHEDULE: LazyLock<ScheduleTable> = LazyLock::new(|| ScheduleTa
     iterations: 4,
     bound_sigmas: default_bound_sigmas(),
     noise_scale: None,
+    low_noise: None,
     alpha: vec![
         AlphaRow {
             points: 10_000,
@@ -76,6 +77,20 @@ impl NoiseScale {
             self.max
         }
     }
+}
+
+/// The size of one velocity step (StraightPCF's VelocityModule takes four of ¼).
+pub const VELOCITY_STEP: f32 = 0.25;
+
+/// The steps of a quiet cloud: below noise level `below`, `velocity_steps`
+/// Euler steps of [`VELOCITY_STEP`] along the LongModule's own velocity flow
+/// (D_L(E_L(x)), StraightPCF's VelocityModule) first, then `iterations`
+/// score steps instead of the table's.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct LowNoiseSteps {
+    pub below: f64,
+    pub velocity_steps: u32,
+    pub iterations: usize,
 }
 
 /// The displacement bound of tables that name none, in estimated σ.
@@ -110,6 +125,9 @@ pub struct ScheduleTable {
     /// `scale_range`; `None`: patches as they are.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub noise_scale: Option<NoiseScale>,
+    /// Other steps for quiet clouds (`None`: the same steps at every level).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub low_noise: Option<LowNoiseSteps>,
     /// One row per tuned cloud size, `points` ascending. α is interpolated
     /// in log N between neighbouring rows (as the paper scales its 3 % step
     /// between 10K and 50K) and held beyond the first and last.
@@ -155,8 +173,19 @@ impl ScheduleTable {
         };
         StepSchedule {
             alpha: alpha as f32,
-            iterations: self.iterations,
+            iterations: self
+                .low_noise_at(sigma)
+                .map_or(self.iterations, |l| l.iterations),
         }
+    }
+
+    /// The velocity steps at an estimated noise level σ.
+    pub fn velocity_steps(&self, sigma: f64) -> u32 {
+        self.low_noise_at(sigma).map_or(0, |l| l.velocity_steps)
+    }
+
+    fn low_noise_at(&self, sigma: f64) -> Option<LowNoiseSteps> {
+        self.low_noise.filter(|l| sigma < l.below)
     }
 
     /// Why the table cannot be used, if it cannot.
@@ -181,6 +210,19 @@ impl ScheduleTable {
             .is_some_and(|b| !(b.is_finite() && b > 0.0))
         {
             return Err("the displacement bound must be a positive number of σ".into());
+        }
+        if let Some(l) = self.low_noise {
+            if !(l.below.is_finite() && l.below > 0.0) {
+                return Err("low_noise needs a level below which it applies".into());
+            }
+            if l.iterations == 0
+                || l.iterations > MAX_ITERATIONS
+                || l.velocity_steps as usize > MAX_ITERATIONS
+            {
+                return Err(format!(
+                    "low_noise: 1 to {MAX_ITERATIONS} score steps and at most {MAX_ITERATIONS} velocity steps"
+                ));
+            }
         }
         if self.alpha.is_empty() {
             return Err("no α rows".into());
@@ -235,15 +277,18 @@ pub struct PatchStep {
     /// (and its result shrunk back), so that its noise looks like the noise
     /// the network was trained on; 1: as it is.
     pub scale: f32,
+    /// Velocity steps before the score steps ([`LowNoiseSteps`]).
+    pub velocity_steps: u32,
 }
 
 impl PatchStep {
-    /// A step of `alpha` with no bound on the displacement, unscaled.
+    /// A step of `alpha` with no bound on the displacement, unscaled, no velocity steps.
     pub fn unbounded(alpha: f32) -> Self {
         Self {
             alpha,
             max_displacement: f32::INFINITY,
             scale: 1.0,
+            velocity_steps: 0,
         }
     }
 }
@@ -258,7 +303,8 @@ pub fn denoise(model: &HybridPf, x: Tensor<3>, schedule: StepSchedule) -> Tensor
     x
 }
 
-/// Denoises patches `x` [B, N, 3] with one [`PatchStep`] per patch: after
+/// Denoises patches `x` [B, N, 3] with one [`PatchStep`] per patch: its
+/// velocity steps, then `iterations` score steps; after
 /// every step each point's displacement from where it started is shortened
 /// to its patch's bound where it is longer (a point the network pushes far
 /// beyond the noise level, as on thin walls and blades, stops at the bound).
@@ -284,18 +330,48 @@ pub fn denoise_patches(
     );
     let scaled = steps.iter().any(|s| s.scale != 1.0);
     let scale = column(steps.iter().map(|s| s.scale).collect());
-    let x = if scaled { x * scale.clone() } else { x };
-    let start = x.clone();
+    // Velocity steps first, in the patch's own frame (the LongModule was
+    // trained on unmagnified patches); a patch with fewer steps than the
+    // batch's most is held still by a zero step.
+    let start = if scaled {
+        x.clone() * scale.clone()
+    } else {
+        x.clone()
+    };
     let mut x = x;
+    let most = steps.iter().map(|s| s.velocity_steps).max().unwrap_or(0);
+    for i in 0..most {
+        let size = column(
+            steps
+                .iter()
+                .map(|s| {
+                    if s.velocity_steps > i {
+                        VELOCITY_STEP
+                    } else {
+                        0.0
+                    }
+                })
+                .collect(),
+        );
+        x = x.clone() + model.velocity(x) * size;
+    }
+    // The bound counts from where the points started, velocity steps included.
+    let limit = |x: Tensor<3>| {
+        if !bounded {
+            return x;
+        }
+        let moved = x - start.clone();
+        let length = (moved.clone() * moved.clone()).sum_dim(2).sqrt(); // [B, N, 1]
+        let shrink = (bound.clone() / length.clamp_min(1e-12)).clamp_max(1.0);
+        start.clone() + moved * shrink
+    };
+    let mut x = if scaled { x * scale.clone() } else { x };
+    if most > 0 {
+        x = limit(x);
+    }
     for _ in 0..iterations {
         let score = model.score(x.clone());
-        x = x + score * alpha.clone();
-        if bounded {
-            let moved = x - start.clone();
-            let length = (moved.clone() * moved.clone()).sum_dim(2).sqrt(); // [B, N, 1]
-            let shrink = (bound.clone() / length.clamp_min(1e-12)).clamp_max(1.0);
-            x = start.clone() + moved * shrink;
-        }
+        x = limit(x + score * alpha.clone());
     }
     if scaled { x / scale } else { x }
 }
@@ -365,6 +441,7 @@ mod tests {
             iterations: 2,
             bound_sigmas: Some(3.0),
             noise_scale: None,
+            low_noise: None,
             alpha: vec![
                 row(10_000, &[(0.01, 0.6), (0.02, 0.8), (0.03, 1.6)]),
                 row(50_000, &[(0.01, 0.6), (0.03, 2.0)]),
@@ -399,54 +476,63 @@ mod tests {
                 iterations: 0,
                 bound_sigmas: None,
                 noise_scale: None,
+                low_noise: None,
                 alpha: vec![good.clone()],
             },
             ScheduleTable {
                 iterations: 2,
                 bound_sigmas: None,
                 noise_scale: None,
+                low_noise: None,
                 alpha: vec![],
             },
             ScheduleTable {
                 iterations: MAX_ITERATIONS + 1,
                 bound_sigmas: None,
                 noise_scale: None,
+                low_noise: None,
                 alpha: vec![good.clone()],
             },
             ScheduleTable {
                 iterations: 2,
                 bound_sigmas: None,
                 noise_scale: None,
+                low_noise: None,
                 alpha: vec![row(0, &[(0.01, 1.0)]), good.clone()],
             },
             ScheduleTable {
                 iterations: 2,
                 bound_sigmas: None,
                 noise_scale: None,
+                low_noise: None,
                 alpha: vec![row(10_000, &[])],
             },
             ScheduleTable {
                 iterations: 2,
                 bound_sigmas: None,
                 noise_scale: None,
+                low_noise: None,
                 alpha: vec![good.clone(), good.clone()],
             },
             ScheduleTable {
                 iterations: 2,
                 bound_sigmas: None,
                 noise_scale: None,
+                low_noise: None,
                 alpha: vec![row(10_000, &[(0.02, 1.0), (0.01, 1.0)])],
             },
             ScheduleTable {
                 iterations: 2,
                 bound_sigmas: None,
                 noise_scale: None,
+                low_noise: None,
                 alpha: vec![row(10_000, &[(0.01, -1.0)])],
             },
             ScheduleTable {
                 iterations: 2,
                 bound_sigmas: None,
                 noise_scale: None,
+                low_noise: None,
                 alpha: vec![row(10_000, &[(f64::NAN, 1.0)])],
             },
             ScheduleTable {
@@ -457,16 +543,78 @@ mod tests {
                     min: 2.0,
                     max: 1.0,
                 }),
+                low_noise: None,
                 alpha: vec![good.clone()],
             },
             ScheduleTable {
                 iterations: 2,
                 bound_sigmas: Some(0.0),
                 noise_scale: None,
+                low_noise: None,
                 alpha: vec![good.clone()],
             },
         ] {
             assert!(bad.check().is_err(), "{bad:?}");
         }
+    }
+
+    #[test]
+    fn quiet_clouds_take_the_low_noise_steps() {
+        let mut table = ScheduleTable {
+            iterations: 2,
+            bound_sigmas: Some(3.5),
+            noise_scale: None,
+            low_noise: Some(LowNoiseSteps {
+                below: 0.015,
+                velocity_steps: 1,
+                iterations: 1,
+            }),
+            alpha: vec![row(10_000, &[(0.01, 0.8), (0.02, 0.9)])],
+        };
+        assert_eq!(table.check(), Ok(()));
+        assert_eq!(table.for_noise(0.005, 10_000).iterations, 1);
+        assert_eq!(table.velocity_steps(0.005), 1);
+        assert_eq!(table.for_noise(0.0149, 10_000).iterations, 1);
+        assert_eq!(table.for_noise(0.015, 10_000).iterations, 2);
+        assert_eq!(table.velocity_steps(0.02), 0);
+        // α does not change with the steps.
+        assert_eq!(table.for_noise(0.005, 10_000).alpha, 0.8);
+        // A request's own count still overrides the score steps.
+        assert_eq!(
+            schedule_for(Some(&table), 0.005, 10_000, Some(3)).iterations,
+            3
+        );
+        for bad in [
+            LowNoiseSteps {
+                below: 0.0,
+                velocity_steps: 1,
+                iterations: 1,
+            },
+            LowNoiseSteps {
+                below: f64::NAN,
+                velocity_steps: 1,
+                iterations: 1,
+            },
+            LowNoiseSteps {
+                below: 0.01,
+                velocity_steps: 1,
+                iterations: 0,
+            },
+            LowNoiseSteps {
+                below: 0.01,
+                velocity_steps: 33,
+                iterations: 1,
+            },
+        ] {
+            table.low_noise = Some(bad);
+            assert!(table.check().is_err(), "{bad:?}");
+        }
+        // Tables written before low_noise existed read as none.
+        let old: ScheduleTable = serde_json::from_str(
+            r#"{"iterations": 2, "alpha": [{"points": 10000, "by_noise": [[0.01, 0.8]]}]}"#,
+        )
+        .unwrap();
+        assert_eq!(old.low_noise, None);
+        assert_eq!(old.velocity_steps(0.001), 0);
     }
 }

@@ -134,6 +134,7 @@ mod tests {
             iterations: 2,
             bound_sigmas: Some(3.0),
             noise_scale: None,
+            low_noise: None,
             alpha: vec![AlphaRow {
                 points: 10_000,
                 by_noise: vec![(0.01, 0.6), (0.03, 1.1)],
@@ -155,6 +156,7 @@ mod tests {
             iterations: 2,
             bound_sigmas: Some(3.0),
             noise_scale: None,
+            low_noise: None,
             alpha: vec![AlphaRow {
                 points: 10_000,
                 by_noise: vec![(0.03, 1.1), (0.01, 0.6)],

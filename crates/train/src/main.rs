@@ -175,6 +175,10 @@ struct ValidateArgs {
     /// a factor within MIN..MAX: `SIGMA,MIN,MAX` (0: none), instead of the model's.
     #[arg(long, value_delimiter = ',')]
     noise_scale: Option<Vec<f64>>,
+    /// Below noise level BELOW, VELOCITY_STEPS velocity steps then ITERATIONS
+    /// score steps: `BELOW,VELOCITY_STEPS,ITERATIONS` (0: none), instead of the model's.
+    #[arg(long, value_delimiter = ',')]
+    low_noise: Option<Vec<f64>>,
     /// Also a cell whose noise grows along x from the first level to the
     /// second, e.g. `0.005,0.03`.
     #[arg(long, value_delimiter = ',')]
@@ -250,6 +254,23 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
                 max: *max,
             }),
             _ => return Err("--noise-scale takes SIGMA,MIN,MAX or 0".into()),
+        };
+        table.check()?;
+        plan.schedule = Some(table);
+    }
+    if let Some(l) = &args.low_noise {
+        let mut table = plan
+            .schedule
+            .clone()
+            .unwrap_or_else(|| hybridpf_model::inference::PAPER_SCHEDULE.clone());
+        table.low_noise = match l.as_slice() {
+            [0.0] => None,
+            [below, velocity, iterations] => Some(hybridpf_model::LowNoiseSteps {
+                below: *below,
+                velocity_steps: *velocity as u32,
+                iterations: *iterations as usize,
+            }),
+            _ => return Err("--low-noise takes BELOW,VELOCITY_STEPS,ITERATIONS or 0".into()),
         };
         table.check()?;
         plan.schedule = Some(table);
