@@ -77,6 +77,14 @@ fn cloud() -> Vec<u8> {
     write_ply(&PointCloud::from_positions(pts), None)
 }
 
+/// The JSON answer of a GET.
+fn get_json(rt: &tokio::runtime::Runtime, client: &reqwest::Client, url: &str) -> Value {
+    let bytes = rt
+        .block_on(async { client.get(url).send().await?.bytes().await })
+        .unwrap();
+    serde_json::from_slice(&bytes).unwrap()
+}
+
 /// Every `$ref` under `value`.
 fn refs(value: &Value, out: &mut Vec<String>) {
     match value {
@@ -206,18 +214,7 @@ fn documented_query_parameters_and_media_types_are_the_ones_accepted() {
     let rt = rt();
     let client = reqwest::Client::new();
     let base = server.http.clone();
-    let doc: Value = rt
-        .block_on(async {
-            client
-                .get(format!("{base}/openapi.json"))
-                .send()
-                .await
-                .unwrap()
-                .bytes()
-                .await
-        })
-        .map(|b| serde_json::from_slice::<Value>(&b).unwrap())
-        .unwrap();
+    let doc = get_json(&rt, &client, &format!("{base}/openapi.json"));
     let filter = &doc["paths"]["/filter"]["post"];
     // A valid value for each documented query parameter.
     let example = |name: &str| match name {
@@ -309,18 +306,7 @@ fn documented_query_parameters_and_media_types_are_the_ones_accepted() {
     );
 
     // The request's media types are the formats the server reads.
-    let info: Value = rt
-        .block_on(async {
-            client
-                .get(format!("{base}/v1/info"))
-                .send()
-                .await
-                .unwrap()
-                .bytes()
-                .await
-        })
-        .map(|b| serde_json::from_slice::<Value>(&b).unwrap())
-        .unwrap();
+    let info = get_json(&rt, &client, &format!("{base}/v1/info"));
     let mut formats: BTreeSet<String> = info["formats"]
         .as_array()
         .unwrap()
