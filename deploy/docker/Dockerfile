@@ -14,9 +14,11 @@ ARG BACKEND=cpu
 WORKDIR /src
 COPY . .
 # One profile; the GPU variant adds the wgpu executor (a much longer build).
+# The line tables are a third of the binary; the image does not need them.
 RUN features=$([ "$BACKEND" = wgpu ] && echo "--features wgpu" || true); \
     cargo build --release --locked --bin hybridpf $features \
-    && install -D target/release/hybridpf /out/hybridpf
+    && install -D target/release/hybridpf /out/hybridpf \
+    && strip --strip-debug /out/hybridpf
 
 FROM ${RUNTIME_IMAGE}
 ARG BACKEND=cpu
