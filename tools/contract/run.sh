@@ -27,7 +27,7 @@ server=$!
 for _ in $(seq 100); do grep -q listening "$work/out" 2>/dev/null && break; sleep 0.1; done
 http=$(grep -o 'http=[^ ]*' "$work/out" | cut -d= -f2)
 [[ -n $http ]] || { cat "$work/log" >&2; echo "the server did not start" >&2; exit 1; }
-for _ in $(seq 600); do curl -sf "http://$http/readyz" >/dev/null && break; sleep 0.1; done
+for _ in $(seq 600); do "$bin" health --http "$http" --timeout-s 1 >/dev/null 2>&1 && break; sleep 0.1; done
 # Left out, with reasons:
 # - positive_data_acceptance: the bodies are binary point clouds; bytes that
 #   fit the schema ("any bytes") are rarely a readable cloud, and the server
