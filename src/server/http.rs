@@ -182,26 +182,12 @@ pub(super) fn parse_query(
                         "alpha '{value}' is neither 'auto' nor a number"
                     ))
                 })?;
-                // Checked here, not only when the cloud is filtered, so a
-                // job is refused before anything is spooled.
-                if !(a.is_finite() && a > 0.0) {
-                    return Err(ServiceError::Malformed(
-                        "alpha must be a positive number or 'auto'".into(),
-                    ));
-                }
                 options.alpha = Some(a);
             }
             "iterations" => {
-                let n: u32 = value.parse().map_err(|_| {
+                options.iterations = Some(value.parse().map_err(|_| {
                     ServiceError::Malformed(format!("iterations '{value}' is not a count"))
-                })?;
-                if n > super::state::MAX_ITERATIONS {
-                    return Err(ServiceError::Malformed(format!(
-                        "iterations must be at most {}",
-                        super::state::MAX_ITERATIONS
-                    )));
-                }
-                options.iterations = Some(n);
+                })?);
             }
             "format" => {}
             "outliers" => {
@@ -260,6 +246,7 @@ pub(super) fn parse_query(
             }
         }
     }
+    options.check()?;
     Ok((options, file))
 }
 

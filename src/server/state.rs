@@ -18,6 +18,25 @@ pub struct FilterOptions {
     pub iterations: Option<u32>,
 }
 
+impl FilterOptions {
+    /// Why these options cannot be run, if they cannot (HTTP checks them as
+    /// the query is read, so a job is refused before it is spooled; every
+    /// filter checks them again, gRPC's included).
+    pub fn check(&self) -> Result<(), ServiceError> {
+        if self.alpha.is_some_and(|a| !(a.is_finite() && a > 0.0)) {
+            return Err(ServiceError::Malformed(
+                "alpha must be a positive number or 'auto'".into(),
+            ));
+        }
+        if self.iterations.is_some_and(|n| n > MAX_ITERATIONS) {
+            return Err(ServiceError::Malformed(format!(
+                "iterations must be at most {MAX_ITERATIONS}"
+            )));
+        }
+        Ok(())
+    }
+}
+
 /// The most steps a request may ask for (the model crate's bound for schedules too).
 pub const MAX_ITERATIONS: u32 = hybridpf_model::MAX_ITERATIONS as u32;
 
@@ -150,21 +169,10 @@ impl AppState {
     ) -> Result<(Vec<[f64; 3]>, Timings), ServiceError> {
         self.check(&points)?;
         let deadline = Instant::now() + self.limits.request_timeout;
-        let iterations = match options.iterations {
-            Some(n) if n > MAX_ITERATIONS => {
-                return Err(ServiceError::Malformed(format!(
-                    "iterations must be at most {MAX_ITERATIONS}"
-                )));
-            }
-            n => n.map(|n| n as usize),
-        };
+        options.check()?;
+        let iterations = options.iterations.map(|n| n as usize);
         let points = Arc::new(points);
         let rule = match options.alpha {
-            Some(alpha) if !(alpha.is_finite() && alpha > 0.0) => {
-                return Err(ServiceError::Malformed(
-                    "alpha must be a positive number or 'auto'".into(),
-                ));
-            }
             Some(alpha) => StepRule::Fixed(StepSchedule {
                 alpha,
                 iterations: iterations.unwrap_or(self.meta.default_iterations()),
