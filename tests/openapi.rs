@@ -14,8 +14,12 @@ mod support;
 use support::Server;
 
 /// Every route the router has (method, path).
-const ROUTES: [(&str, &str); 10] = [
+const ROUTES: [(&str, &str); 14] = [
     ("post", "/filter"),
+    ("post", "/v1/points"),
+    ("get", "/"),
+    ("get", "/viewer.js"),
+    ("get", "/viewer.css"),
     ("get", "/healthz"),
     ("get", "/readyz"),
     ("get", "/metrics"),

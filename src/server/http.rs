@@ -1,4 +1,5 @@
-//! HTTP (axum): POST /filter, /healthz, /readyz, /metrics, /v1/info.
+//! HTTP (axum): POST /filter, /v1/points, the jobs API, /healthz, /readyz,
+//! /metrics, /v1/info, /openapi.json and the viewer's page.
 
 use std::sync::Arc;
 use std::time::Instant;
@@ -25,6 +26,10 @@ use super::state::{AppState, FilterOptions};
 fn routes() -> OpenApiRouter<Arc<AppState>> {
     OpenApiRouter::with_openapi(openapi::base())
         .routes(routes!(filter))
+        .routes(routes!(points))
+        .routes(routes!(super::viewer::page))
+        .routes(routes!(super::viewer::script))
+        .routes(routes!(super::viewer::style))
         .routes(routes!(healthz))
         .routes(routes!(readyz))
         .routes(routes!(metrics))
@@ -323,6 +328,7 @@ fn declared_format(headers: &HeaderMap) -> Result<Option<Format>, ServiceError> 
                 ("x-queue-time" = f64, description = "Seconds the patches waited for the executor"),
                 ("x-inference-time" = f64, description = "Seconds of network time"),
                 ("x-total-time" = f64, description = "Seconds from the request to the answer"),
+                ("x-noise-level" = f64, description = "With alpha=auto: the cloud's estimated noise level, a fraction of its bounding-sphere radius"),
                 ("x-request-id" = String, description = "The request's id"),
                 ("x-unmovable-points" = u64, description = "LAS/LAZ: points whose move was under half the file's scale"),
                 ("x-outliers" = u64, description = "With outliers=classify|remove: points the outlier test flagged"),
@@ -375,6 +381,11 @@ async fn filter(
                     h.insert("x-outliers", HeaderValue::from(r.outliers));
                     h.insert("x-removed-points", HeaderValue::from(r.removed));
                 }
+                if let Some(level) = t.noise_level
+                    && let Ok(v) = HeaderValue::from_str(&format!("{level:.6}"))
+                {
+                    h.insert("x-noise-level", v);
+                }
                 for (name, value) in [
                     ("x-queue-time", format!("{:.6}", t.queue)),
                     ("x-inference-time", format!("{:.6}", t.inference)),
@@ -405,6 +416,130 @@ async fn filter(
     }
     .instrument(span)
     .await
+}
+
+/// Decodes a cloud without filtering it: its positions as little-endian
+/// float32 x, y, z (12 bytes a point, in file order, NaN where the file has
+/// no point), relative to `x-origin` so that georeferenced coordinates keep
+/// their precision. The viewer draws clouds from this, in every format the
+/// server reads, with the server's own decoders.
+#[utoipa::path(post, path = "/v1/points", tag = "filter",
+    params(("origin" = Option<String>, Query,
+        description = "x,y,z subtracted from every point (default: the centre of the cloud's bounding box)",
+        example = "0,0,0", pattern = r"^[^,]+,[^,]+,[^,]+$")),
+    request_body(description = "A point cloud, as for /filter.",
+        content(
+            (Vec<u8> = "application/octet-stream"),
+            (Vec<u8> = "application/ply"),
+            (Vec<u8> = "application/vnd.las"),
+            (Vec<u8> = "application/vnd.laszip"),
+            (Vec<u8> = "application/x-pcd"))),
+    responses(
+        (status = 200, description = "float32 x, y, z per point, little-endian",
+            content((Vec<u8> = "application/octet-stream")),
+            headers(
+                ("x-point-count" = u64, description = "Points in the cloud"),
+                ("x-origin" = String, description = "x,y,z subtracted from every point"),
+                ("x-format" = String, description = "The cloud's format (PLY, LAS, LAZ or PCD)"))),
+        (status = 400, description = "Malformed cloud or query", body = ErrorBody),
+        (status = 413, description = "Over the body, header or point limit", body = ErrorBody),
+        (status = 415, description = "Not a format this server reads, or a Content-Type the body contradicts", body = ErrorBody),
+        (status = 500, description = "Internal error (details in the server log)", body = ErrorBody),
+    ))]
+async fn points(
+    State(state): State<Arc<AppState>>,
+    RawQuery(query): RawQuery,
+    headers: HeaderMap,
+    body: Body,
+) -> Response {
+    let request_id = super::new_request_id();
+    let result = async {
+        let declared = declared_format(&headers)?;
+        let origin = parse_origin(query.as_deref())?;
+        let bytes = read_body(body, &headers, state.limits.max_body_bytes).await?;
+        let limits = ReadLimits {
+            max_bytes: state.limits.max_body_bytes,
+            max_header_bytes: state.limits.max_header_bytes,
+            max_points: state.limits.max_points,
+        };
+        tokio::task::spawn_blocking(move || {
+            let cloud = CloudFile::read(&bytes, &limits, declared)?;
+            let positions = cloud.positions();
+            let origin = origin.unwrap_or_else(|| box_centre(positions));
+            let mut out = Vec::with_capacity(positions.len() * 12);
+            for p in positions {
+                for (c, o) in p.iter().zip(origin) {
+                    out.extend_from_slice(&((c - o) as f32).to_le_bytes());
+                }
+            }
+            Ok::<_, ServiceError>((out, positions.len(), origin, cloud.format()))
+        })
+        .await
+        .map_err(|e| ServiceError::Internal(e.to_string()))?
+    }
+    .await;
+    match result {
+        Ok((bytes, n, origin, format)) => {
+            let mut resp = Response::new(Body::from(bytes));
+            let h = resp.headers_mut();
+            h.insert(
+                header::CONTENT_TYPE,
+                HeaderValue::from_static("application/octet-stream"),
+            );
+            h.insert("x-point-count", HeaderValue::from(n));
+            h.insert("x-format", HeaderValue::from_static(format.name()));
+            if let Ok(v) =
+                HeaderValue::from_str(&format!("{},{},{}", origin[0], origin[1], origin[2]))
+            {
+                h.insert("x-origin", v);
+            }
+            resp
+        }
+        Err(e) => error_response(&e, &request_id),
+    }
+}
+
+/// `origin=x,y,z` (the only parameter of `/v1/points`).
+fn parse_origin(query: Option<&str>) -> Result<Option<[f64; 3]>, ServiceError> {
+    let mut origin = None;
+    for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
+        let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
+        if key != "origin" {
+            return Err(ServiceError::Malformed(format!(
+                "unknown query parameter '{key}'"
+            )));
+        }
+        let value = value.replace("%2C", ",").replace("%2c", ",");
+        let c: Vec<f64> = value
+            .split(',')
+            .map(|c| c.trim().parse::<f64>().ok().filter(|v| v.is_finite()))
+            .collect::<Option<_>>()
+            .filter(|c: &Vec<f64>| c.len() == 3)
+            .ok_or_else(|| {
+                ServiceError::Malformed(format!("origin '{value}' is not three numbers x,y,z"))
+            })?;
+        origin = Some([c[0], c[1], c[2]]);
+    }
+    Ok(origin)
+}
+
+/// The centre of the finite points' bounding box (0 for none).
+fn box_centre(points: &[[f64; 3]]) -> [f64; 3] {
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in points.iter().filter(|p| p.iter().all(|c| c.is_finite())) {
+        for i in 0..3 {
+            lo[i] = lo[i].min(p[i]);
+            hi[i] = hi[i].max(p[i]);
+        }
+    }
+    std::array::from_fn(|i| {
+        if lo[i] <= hi[i] {
+            0.5 * (lo[i] + hi[i])
+        } else {
+            0.0
+        }
+    })
 }
 
 struct Filtered {

@@ -6,6 +6,7 @@ pub mod http;
 pub mod jobs;
 pub mod openapi;
 pub mod state;
+pub mod viewer;
 
 use std::net::SocketAddr;
 use std::path::PathBuf;

@@ -124,12 +124,19 @@ impl AppState {
         let answers = futures_util::future::try_join_all(requests).await?;
         let mut out = points.to_vec();
         let mut timings = Timings::default();
+        // The tiles' levels, weighted by the points each answers for.
+        let mut level = (0.0, 0usize);
         for (tile, (filtered, t)) in plan.iter().zip(answers) {
             tile.scatter(&filtered, &mut out);
             timings.queue = timings.queue.max(t.queue);
             timings.inference = timings.inference.max(t.inference);
             timings.total = timings.total.max(t.total);
+            if let Some(l) = t.noise_level {
+                level.0 += l * tile.core.len() as f64;
+                level.1 += tile.core.len();
+            }
         }
+        timings.noise_level = (level.1 > 0).then(|| level.0 / level.1 as f64);
         Ok((out, timings))
     }
 

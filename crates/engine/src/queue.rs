@@ -64,12 +64,15 @@ pub enum EngineError {
     Empty,
 }
 
-/// Timings of one request, seconds.
+/// Timings of one request, seconds, and the noise level it was stepped for.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Timings {
     pub queue: f64,
     pub inference: f64,
     pub total: f64,
+    /// The cloud's estimated noise level (fraction of its bounding-sphere
+    /// radius) where the schedule came from the estimate; `None` for a fixed α.
+    pub noise_level: Option<f64>,
 }
 
 struct Job {
@@ -110,6 +113,7 @@ impl Job {
                     queue,
                     inference: st.inference,
                     total: 0.0,
+                    noise_level: None,
                 },
             )
         });
@@ -267,6 +271,7 @@ impl Engine {
         .await
         .map_err(|e| EngineError::Executor(e.to_string()))?;
         let _permit = self.admit(inputs.len())?;
+        let noise_level = planned.cloud_level;
         let inputs = Arc::new(inputs);
         let (reply, answer) = oneshot::channel();
         let n = inputs.len();
@@ -309,6 +314,7 @@ impl Engine {
             .observe(stitch_start.elapsed().as_secs_f64());
         self.metrics.queue_seconds.observe(timings.queue);
         timings.total = start.elapsed().as_secs_f64();
+        timings.noise_level = noise_level;
         Ok((stitched, timings))
     }
 
