@@ -11,6 +11,10 @@
    *  deadline, progress shown) where the server has it. */
   const JOB_POINTS = 1_000_000;
   const BACKGROUND = [0.106, 0.114, 0.133];
+  /** Points per cloud drawn while the view moves; all of them once it rests.
+   *  Points are stored in a shuffled order, so the first ones are an even
+   *  sample of the whole cloud. */
+  const MOVING_POINTS = 250_000;
 
   /** Matplotlib's viridis sampled at nine points: the map `hybridpf render`
    *  uses, so pictures and the page agree. */
@@ -90,20 +94,14 @@
 
   const VERTEX = `#version 300 es
     in vec3 a_position;
-    in float a_value;
+    in vec4 a_colour;
     uniform mat4 u_mvp;
     uniform float u_size;
-    uniform vec2 u_range;
-    uniform int u_colour;
-    uniform sampler2D u_map;
     out vec3 v_colour;
     void main() {
       gl_Position = u_mvp * vec4(a_position, 1.0);
       gl_PointSize = u_size;
-      float t = u_colour == 1 ? a_position.z : a_value;
-      t = (t - u_range.x) / max(u_range.y - u_range.x, 1e-30);
-      v_colour = u_colour == 2 ? vec3(0.82, 0.84, 0.88)
-                               : texture(u_map, vec2(clamp(t, 0.0, 1.0), 0.5)).rgb;
+      v_colour = a_colour.rgb;
     }`;
 
   const FRAGMENT = `#version 300 es
@@ -128,15 +126,15 @@
       this.program = this.link(VERTEX, FRAGMENT);
       this.loc = {
         position: gl.getAttribLocation(this.program, 'a_position'),
-        value: gl.getAttribLocation(this.program, 'a_value'),
+        colour: gl.getAttribLocation(this.program, 'a_colour'),
         mvp: gl.getUniformLocation(this.program, 'u_mvp'),
         size: gl.getUniformLocation(this.program, 'u_size'),
-        range: gl.getUniformLocation(this.program, 'u_range'),
-        colour: gl.getUniformLocation(this.program, 'u_colour'),
-        map: gl.getUniformLocation(this.program, 'u_map'),
         round: gl.getUniformLocation(this.program, 'u_round'),
       };
-      this.map = this.colourTexture();
+      // Colours are worked out per point when the cloud or the colouring
+      // changes, not per frame: software renderers draw much faster so.
+      this.lut = new Uint8Array(256 * 3);
+      for (let i = 0; i < 256; i++) this.lut.set(colourAt(i / 255), 3 * i);
       this.clouds = { input: null, output: null };
       this.mode = 'split';
       this.split = 0.5;
@@ -147,6 +145,18 @@
       this.radius = 1;
       this.resetCamera();
       this.pending = false;
+      this.moving = false;
+      this.restTimer = 0;
+    }
+
+    /** The view is moving: draw the sample until it rests for a moment. */
+    moved() {
+      this.moving = true;
+      clearTimeout(this.restTimer);
+      this.restTimer = setTimeout(() => {
+        this.moving = false;
+        this.request();
+      }, 200);
     }
 
     link(vs, fs) {
@@ -166,23 +176,6 @@
       return p;
     }
 
-    colourTexture() {
-      const gl = this.gl;
-      const texels = new Uint8Array(256 * 4);
-      for (let i = 0; i < 256; i++) {
-        const c = colourAt(i / 255);
-        texels.set([c[0], c[1], c[2], 255], i * 4);
-      }
-      const t = gl.createTexture();
-      gl.bindTexture(gl.TEXTURE_2D, t);
-      gl.texImage2D(gl.TEXTURE_2D, 0, gl.RGBA, 256, 1, 0, gl.RGBA, gl.UNSIGNED_BYTE, texels);
-      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MIN_FILTER, gl.LINEAR);
-      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_MAG_FILTER, gl.LINEAR);
-      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_S, gl.CLAMP_TO_EDGE);
-      gl.texParameteri(gl.TEXTURE_2D, gl.TEXTURE_WRAP_T, gl.CLAMP_TO_EDGE);
-      return t;
-    }
-
     /** Uploads one cloud: positions (x, y, z per point) and one value per point. */
     upload(which, positions, values) {
       const gl = this.gl;
@@ -194,14 +187,47 @@
       gl.bufferData(gl.ARRAY_BUFFER, positions, gl.STATIC_DRAW);
       gl.enableVertexAttribArray(this.loc.position);
       gl.vertexAttribPointer(this.loc.position, 3, gl.FLOAT, false, 0, 0);
-      const val = gl.createBuffer();
-      gl.bindBuffer(gl.ARRAY_BUFFER, val);
-      gl.bufferData(gl.ARRAY_BUFFER, values, gl.STATIC_DRAW);
-      gl.enableVertexAttribArray(this.loc.value);
-      gl.vertexAttribPointer(this.loc.value, 1, gl.FLOAT, false, 0, 0);
+      const colours = gl.createBuffer();
+      gl.bindBuffer(gl.ARRAY_BUFFER, colours);
+      gl.enableVertexAttribArray(this.loc.colour);
+      gl.vertexAttribPointer(this.loc.colour, 4, gl.UNSIGNED_BYTE, true, 0, 0);
       gl.bindVertexArray(null);
-      this.clouds[which] = { vao, buffers: [pos, val], count: positions.length / 3 };
+      this.clouds[which] = { vao, buffers: [pos, colours], count: positions.length / 3, positions, values };
+      this.recolour(which);
+    }
+
+    /** Each point's colour under the current colouring. */
+    recolour(which) {
+      const cloud = this.clouds[which];
+      if (!cloud) return;
+      const n = cloud.count;
+      const rgba = new Uint8Array(4 * n);
+      const byHeight = this.colour === 'height';
+      const [lo, hi] = byHeight ? this.heightRange : this.displacementRange;
+      const scale = 255 / Math.max(hi - lo, 1e-30);
+      const flat = this.colour === 'flat';
+      for (let i = 0; i < n; i++) {
+        if (flat) {
+          rgba.set([209, 214, 224, 255], 4 * i);
+          continue;
+        }
+        const v = byHeight ? cloud.positions[3 * i + 2] : cloud.values[i];
+        const c = Math.min(255, Math.max(0, Math.round((v - lo) * scale))) || 0;
+        rgba[4 * i] = this.lut[3 * c];
+        rgba[4 * i + 1] = this.lut[3 * c + 1];
+        rgba[4 * i + 2] = this.lut[3 * c + 2];
+        rgba[4 * i + 3] = 255;
+      }
+      const gl = this.gl;
+      gl.bindBuffer(gl.ARRAY_BUFFER, cloud.buffers[1]);
+      gl.bufferData(gl.ARRAY_BUFFER, rgba, gl.STATIC_DRAW);
       this.request();
+    }
+
+    setColouring(colour) {
+      this.colour = colour;
+      this.recolour('input');
+      this.recolour('output');
     }
 
     release(which) {
@@ -220,7 +246,7 @@
     }
 
     resetCamera() {
-      this.camera = { yaw: -Math.PI / 3, pitch: 0.45, distance: 2.6 * this.radius, target: [0, 0, 0] };
+      this.camera = { yaw: -Math.PI / 3, pitch: 0.45, distance: 2.2 * this.radius, target: [0, 0, 0] };
       this.request();
     }
 
@@ -236,6 +262,7 @@
     orbit(dx, dy) {
       this.camera.yaw -= dx * 0.008;
       this.camera.pitch = Math.min(1.55, Math.max(-1.55, this.camera.pitch + dy * 0.008));
+      this.moved();
       this.request();
     }
 
@@ -246,6 +273,7 @@
       const up = cross(right, forward);
       const k = (this.camera.distance * 0.8) / Math.max(this.canvas.clientHeight, 1);
       for (let i = 0; i < 3; i++) this.camera.target[i] += (-dx * right[i] + dy * up[i]) * k;
+      this.moved();
       this.request();
     }
 
@@ -254,6 +282,7 @@
         100 * this.radius,
         Math.max(0.01 * this.radius, this.camera.distance * Math.exp(steps * 0.0015)),
       );
+      this.moved();
       this.request();
     }
 
@@ -294,14 +323,9 @@
       gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
       gl.enable(gl.DEPTH_TEST);
       gl.useProgram(this.program);
-      gl.activeTexture(gl.TEXTURE0);
-      gl.bindTexture(gl.TEXTURE_2D, this.map);
-      gl.uniform1i(this.loc.map, 0);
       const dpr = window.devicePixelRatio || 1;
       gl.uniform1f(this.loc.size, this.pointSize * dpr);
       gl.uniform1f(this.loc.round, this.pointSize * dpr >= 3 ? 1 : 0);
-      gl.uniform1i(this.loc.colour, { displacement: 0, height: 1, flat: 2 }[this.colour]);
-      gl.uniform2fv(this.loc.range, this.colour === 'height' ? this.heightRange : this.displacementRange);
       const { input, output } = this.clouds;
       const one = (cloud, x, width, aspect) => {
         if (!cloud) return;
@@ -309,7 +333,7 @@
         gl.scissor(x, 0, width, h);
         gl.uniformMatrix4fv(this.loc.mvp, false, this.matrix(aspect));
         gl.bindVertexArray(cloud.vao);
-        gl.drawArrays(gl.POINTS, 0, cloud.count);
+        gl.drawArrays(gl.POINTS, 0, this.moving ? Math.min(cloud.count, MOVING_POINTS) : cloud.count);
       };
       if (this.mode === 'side') {
         const half = Math.floor(w / 2);
@@ -397,8 +421,22 @@
     return keep.subarray(0, m);
   }
 
+  /** The same shuffled order for every cloud of one file (fixed seed), so
+   *  that input, output and values stay paired point by point. */
+  function shuffledIndices(indices) {
+    const order = Uint32Array.from(indices);
+    let seed = 0x9e3779b9;
+    for (let i = order.length - 1; i > 0; i--) {
+      seed = (Math.imul(seed, 1664525) + 1013904223) >>> 0;
+      const j = Math.floor((seed / 4294967296) * (i + 1));
+      const t = order[i];
+      order[i] = order[j];
+      order[j] = t;
+    }
+    return order;
+  }
+
   function gather(positions, indices) {
-    if (indices.length * 3 === positions.length) return positions;
     const out = new Float32Array(indices.length * 3);
     indices.forEach((i, k) => {
       out[3 * k] = positions[3 * i];
@@ -524,12 +562,12 @@
   function show(input, output, reframe) {
     const r = view.renderer;
     const paired = output && output.length === input.length;
-    const keep = paired ? finiteIndices(input, output) : finiteIndices(input);
+    const keep = shuffledIndices(paired ? finiteIndices(input, output) : finiteIndices(input));
     const inPos = gather(input, keep);
     const values = new Float32Array(keep.length);
     let outPos = null;
     if (output) {
-      outPos = paired ? gather(output, keep) : gather(output, finiteIndices(output));
+      outPos = paired ? gather(output, keep) : gather(output, shuffledIndices(finiteIndices(output)));
       if (paired) {
         for (let k = 0; k < keep.length; k++) {
           const dx = outPos[3 * k] - inPos[3 * k];
@@ -543,6 +581,9 @@
       const b = bounds(inPos);
       const radius = 0.5 * Math.hypot(b.hi[0] - b.lo[0], b.hi[1] - b.lo[1], b.hi[2] - b.lo[2]);
       r.frame(radius, [b.lo[2], b.hi[2]]);
+      // Dots that fill the surface without blotting it: larger for sparse clouds.
+      r.pointSize = Math.min(6, Math.max(1.5, Math.round(2 * Math.sqrt(2e5 / Math.max(keep.length, 1))) / 2));
+      $('size').value = String(r.pointSize);
     }
     const max = percentile99(values);
     r.displacementRange = [0, max > 0 ? max : 1];
@@ -729,7 +770,7 @@
     });
     $('mode').addEventListener('change', (e) => { r.mode = e.target.value; layout(); });
     $('size').addEventListener('input', (e) => { r.pointSize = Number(e.target.value); r.request(); });
-    $('colour').addEventListener('change', (e) => { r.colour = e.target.value; updateLegend(); r.request(); });
+    $('colour').addEventListener('change', (e) => { r.setColouring(e.target.value); updateLegend(); });
 
     let drag = null;
     canvas.addEventListener('contextmenu', (e) => e.preventDefault());
@@ -795,8 +836,9 @@
       /** Frames drawn per second while orbiting: through requestAnimationFrame
        *  (capped at the display's rate), and drawn back to back with a
        *  finish after each (the renderer's own cost). */
-      async measureFps(seconds = 3) {
+      async measureFps(seconds = 3, moving = false) {
         const r = view.renderer;
+        r.moving = moving;
         let frames = 0;
         const start = performance.now();
         await new Promise((done) => {
@@ -821,6 +863,7 @@
           drawn++;
         }
         const ms = (performance.now() - t0) / drawn;
+        r.moving = false;
         return { rafFps, frameMs: ms, boundFps: 1000 / ms, canvas: [r.canvas.width, r.canvas.height] };
       },
     };
