@@ -6,9 +6,7 @@ use std::time::{Duration, Instant};
 
 use hybridpf_pointcloud::ply::{ReadLimits, read_ply};
 
-pub mod pb {
-    tonic::include_proto!("hybridpf.v1");
-}
+use hybridpf_proto::pb;
 
 use pb::denoiser_client::DenoiserClient;
 

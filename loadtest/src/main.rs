@@ -20,9 +20,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 
-pub mod pb {
-    tonic::include_proto!("hybridpf.v1");
-}
+pub use hybridpf_proto::pb;
 
 pub use client::Protocol;
 

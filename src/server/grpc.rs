@@ -17,11 +17,8 @@ use hybridpf_pointcloud::outliers::{OutlierAction, OutlierOptions, inliers, merg
 use super::errors::ServiceError;
 use super::state::{AppState, FilterOptions};
 
-pub mod pb {
-    tonic::include_proto!("hybridpf.v1");
-    pub const FILE_DESCRIPTOR_SET: &[u8] =
-        tonic::include_file_descriptor_set!("hybridpf_descriptor");
-}
+use hybridpf_proto::cloud::{ChunkLayout, MessageError, decode_positions, encode_positions};
+use hybridpf_proto::pb;
 
 use pb::denoiser_server::{Denoiser, DenoiserServer};
 use pb::{CloudChunk, FilterRequest, FilterResponse, cloud_chunk};
@@ -45,89 +42,13 @@ impl From<ServiceError> for Status {
     }
 }
 
-pub fn scalar_size(t: i32) -> Option<usize> {
-    use pb::ScalarType::*;
-    match pb::ScalarType::try_from(t).ok()? {
-        Int8 | Uint8 => Some(1),
-        Int16 | Uint16 => Some(2),
-        Int32 | Uint32 | Float32 => Some(4),
-        Float64 => Some(8),
-        Unspecified => None,
-    }
-}
-
-/// Positions of a message cloud, validated: byte count, finiteness, attribute sizes.
-fn decode_cloud(cloud: &pb::Cloud, max_points: usize) -> Result<Vec<[f64; 3]>, ServiceError> {
-    let n = cloud.num_points as usize;
-    if n > max_points {
-        return Err(ServiceError::TooLarge(format!(
-            "the cloud has {n} points, over the {max_points}-point limit"
-        )));
-    }
-    let width = if cloud.positions_f64 { 8 } else { 4 };
-    if cloud.positions.len() % (3 * width) != 0 {
-        return Err(ServiceError::Malformed(format!(
-            "positions hold {} bytes, not a multiple of {} (x, y, z as float{})",
-            cloud.positions.len(),
-            3 * width,
-            width * 8
-        )));
-    }
-    if cloud.positions.len() / (3 * width) != n {
-        return Err(ServiceError::Malformed(format!(
-            "num_points is {n} but positions hold {} points",
-            cloud.positions.len() / (3 * width)
-        )));
-    }
-    for a in &cloud.attributes {
-        let size = scalar_size(a.r#type).ok_or_else(|| {
-            ServiceError::Malformed(format!("attribute '{}' has no scalar type", a.name))
-        })?;
-        let want = n as u64 * a.components.max(1) as u64 * size as u64;
-        if a.data.len() as u64 != want {
-            return Err(ServiceError::Malformed(format!(
-                "attribute '{}' holds {} bytes, expected {want}",
-                a.name,
-                a.data.len()
-            )));
+impl From<MessageError> for ServiceError {
+    fn from(e: MessageError) -> Self {
+        match e {
+            MessageError::TooLarge(m) => ServiceError::TooLarge(m),
+            MessageError::Malformed(m) => ServiceError::Malformed(m),
         }
     }
-    let points: Vec<[f64; 3]> = if cloud.positions_f64 {
-        cloud
-            .positions
-            .chunks_exact(24)
-            .map(|c| [0, 1, 2].map(|i| f64::from_le_bytes(c[i * 8..i * 8 + 8].try_into().unwrap())))
-            .collect()
-    } else {
-        cloud
-            .positions
-            .chunks_exact(12)
-            .map(|c| {
-                [0, 1, 2]
-                    .map(|i| f32::from_le_bytes(c[i * 4..i * 4 + 4].try_into().unwrap()) as f64)
-            })
-            .collect()
-    };
-    if let Some(i) = points.iter().position(|p| p.iter().any(|c| !c.is_finite())) {
-        return Err(ServiceError::Malformed(format!(
-            "point {i} has a non-finite coordinate"
-        )));
-    }
-    Ok(points)
-}
-
-fn encode_positions(points: &[[f64; 3]], f64_out: bool) -> Vec<u8> {
-    let mut out = Vec::with_capacity(points.len() * if f64_out { 24 } else { 12 });
-    for p in points {
-        for c in p {
-            if f64_out {
-                out.extend_from_slice(&c.to_le_bytes());
-            } else {
-                out.extend_from_slice(&(*c as f32).to_le_bytes());
-            }
-        }
-    }
-    out
 }
 
 fn options(o: Option<&pb::FilterOptions>) -> FilterOptions {
@@ -246,7 +167,7 @@ impl DenoiserService {
         let cloud = req
             .cloud
             .ok_or_else(|| ServiceError::Malformed("the request has no cloud".into()))?;
-        let points = decode_cloud(&cloud, state.limits.max_points)?;
+        let points = decode_positions(&cloud, state.limits.max_points)?;
         let (outliers, displacement) = file_options(req.options.as_ref())?;
         let (points, flags) = if outliers.action == OutlierAction::Keep {
             (points, None)
@@ -393,30 +314,9 @@ impl Denoiser for DenoiserService {
             .cloud
             .clone()
             .ok_or_else(|| Status::invalid_argument("the header has no cloud"))?;
-        let n = cloud.num_points as usize;
-        if n > state.limits.max_points {
-            return Err(ServiceError::TooLarge(format!(
-                "the cloud has {n} points, over the {}-point limit",
-                state.limits.max_points
-            ))
-            .into());
-        }
-        let width = if cloud.positions_f64 { 24 } else { 12 };
-        let mut sizes = vec![n as u64 * width];
-        for a in &cloud.attributes {
-            let size = scalar_size(a.r#type).ok_or_else(|| {
-                Status::invalid_argument(format!("attribute '{}' has no scalar type", a.name))
-            })?;
-            sizes.push(n as u64 * a.components.max(1) as u64 * size as u64);
-        }
-        let expected: u64 = sizes.iter().sum();
-        // Attribute channels are bounded too: at most MAX_BYTES_PER_POINT per point in all.
-        if expected > n as u64 * MAX_BYTES_PER_POINT {
-            return Err(ServiceError::TooLarge(format!(
-                "the header declares {expected} bytes for {n} points, over {MAX_BYTES_PER_POINT} bytes a point"
-            ))
-            .into());
-        }
+        let layout = ChunkLayout::of(&cloud, state.limits.max_points, MAX_BYTES_PER_POINT)
+            .map_err(ServiceError::from)?;
+        let expected = layout.total;
         // Grows with the data actually received, from a modest start.
         let mut data = Vec::with_capacity(expected.min(16 << 20) as usize);
         while let Some(chunk) = incoming.next().await {
@@ -440,12 +340,9 @@ impl Denoiser for DenoiserService {
             ))
             .into());
         }
-        let mut offset = sizes[0] as usize;
-        cloud.positions = data[..offset].to_vec().into();
-        for (a, size) in cloud.attributes.iter_mut().zip(&sizes[1..]) {
-            a.data = data[offset..offset + *size as usize].to_vec().into();
-            offset += *size as usize;
-        }
+        layout
+            .assemble(&mut cloud, &data)
+            .map_err(ServiceError::from)?;
         drop(data);
         let request = FilterRequest {
             frame_id: header.frame_id.clone(),

@@ -11,8 +11,14 @@ bin="${1:-$root/target/release/hybridpf}"
 out="${2:-$root/target/browser}"
 mkdir -p "$out"
 
-if ! command -v chromium >/dev/null; then
-  DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null
+# Debian's chromium and node/npm (apt), playwright-core (npm, pinned by package-lock.json).
+need=()
+command -v chromium >/dev/null || need+=(chromium)
+command -v npm >/dev/null || need+=(nodejs npm)
+if ((${#need[@]})); then
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get install -y -qq "${need[@]}" >/dev/null 2>&1 \
+    || { apt-get update -qq && apt-get install -y -qq "${need[@]}" >/dev/null; }
 fi
 (cd "$here" && npm ci --no-audit --no-fund --silent)
 

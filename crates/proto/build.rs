@@ -1,5 +1,6 @@
-//! Generates the gRPC code from proto/hybridpf/v1/denoise.proto with the
-//! protoc that the protoc-bin-vendored crate ships (no system protoc needed).
+//! Generates the gRPC code (messages, server and client) from
+//! proto/hybridpf/v1/denoise.proto with the protoc that the
+//! protoc-bin-vendored crate ships (no system protoc needed).
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let protoc = protoc_bin_vendored::protoc_bin_path()?;
@@ -8,7 +9,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let out = std::path::PathBuf::from(std::env::var("OUT_DIR")?);
     tonic_prost_build::configure()
         .file_descriptor_set_path(out.join("hybridpf_descriptor.bin"))
-        .compile_protos(&["proto/hybridpf/v1/denoise.proto"], &["proto"])?;
-    println!("cargo:rerun-if-changed=proto/hybridpf/v1/denoise.proto");
+        .compile_protos(&["../../proto/hybridpf/v1/denoise.proto"], &["../../proto"])?;
+    println!("cargo:rerun-if-changed=../../proto/hybridpf/v1/denoise.proto");
     Ok(())
 }
