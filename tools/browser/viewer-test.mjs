@@ -104,16 +104,22 @@ try {
   check(!before.equals(after), 'orbiting and zooming change the view');
   await page.selectOption('#mode', 'split');
 
-  // 2. A LAZ file: decoded by the server for the page, filtered as LAZ.
+  // 2. A LAZ file, as a job: decoded by the server for the page, filtered
+  // as LAZ through /v1/jobs (the path clouds over 1M points take).
   const lazPoints = await pointCount(lazFixture);
+  await page.check('#as-job');
   await page.setInputFiles('#file', lazFixture);
   await page.waitForSelector('body[data-state=done], body[data-state=error]', { timeout: 300_000 });
   check(await page.locator('#error').isHidden(), `LAZ: no error: ${await page.textContent('#error')}`);
   const lazShown = Number((await page.textContent('#stat-points')).replace(/,/g, ''));
   check(lazShown === lazPoints, `LAZ: the page shows ${lazShown} points, the server read ${lazPoints}`);
+  const lazTotal = await page.textContent('#stat-total');
+  check(/\(job\)/.test(lazTotal), `LAZ: filtered as a job (${lazTotal})`);
   const lazPixels = await page.evaluate(() => window.hybridpfViewer.drawnPixels());
   check(lazPixels.drawn > 0, `LAZ: drawn (${lazPixels.drawn} pixels)`);
   await page.screenshot({ path: path.join(outDir, 'viewer-laz.png') });
+
+  await page.uncheck('#as-job');
 
   // 3. Not a cloud: the server's refusal, in its own words.
   const junk = path.join(outDir, 'not-a-cloud.ply');

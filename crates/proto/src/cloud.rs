@@ -241,10 +241,11 @@ mod tests {
         assert_eq!(header, full);
         assert!(layout.assemble(&mut header, &data[1..]).is_err());
 
-        // Four billion points of 64 float64 components: refused, not allocated.
+        // Four billion points of 200 float64 components (1,612 bytes a
+        // point): refused from the header, before any data is taken.
         let mut huge = header.clone();
         huge.num_points = u32::MAX;
-        huge.attributes[0].components = 64;
+        huge.attributes[0].components = 200;
         huge.attributes[0].r#type = pb::ScalarType::Float64 as i32;
         assert!(matches!(
             ChunkLayout::of(&huge, usize::MAX, 1024),

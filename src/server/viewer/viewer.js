@@ -637,6 +637,7 @@
         const input = await decodePoints(view.bytes, null);
         if (run !== view.run) return;
         view.input = input;
+        if (input.count > JOB_POINTS) $('as-job').checked = true;
         stat('points', input.count.toLocaleString('en'));
         show(input.positions, null, true);
       } else if (!view.info?.jobs) {
@@ -653,7 +654,7 @@
     clearError();
     $('refilter').disabled = true;
     const started = performance.now();
-    const useJob = view.info?.jobs && (!view.input || view.input.count > JOB_POINTS);
+    const useJob = view.info?.jobs && (!view.input || $('as-job').checked);
     let blob;
     if (useJob) {
       blob = await filterAsJob(run, started);
@@ -822,6 +823,10 @@
       view.info = await res.json();
       const i = view.info;
       stat('server', `${i.architecture} ${i.preset || ''} on ${i.backend}${i.placeholder ? ' (placeholder model)' : ''}`);
+      if (!i.jobs) {
+        $('as-job').disabled = true;
+        $('as-job').parentElement.title = 'The jobs API is off on this server';
+      }
     } catch (e) {
       stat('server', `unknown (${e.message})`);
     }
