@@ -85,6 +85,11 @@ try {
   const saved = path.join(outDir, download.suggestedFilename());
   await download.saveAs(saved);
   check(plyVertexCount(saved) === expected, `the download is the filtered cloud (${download.suggestedFilename()}, ${plyVertexCount(saved)} points)`);
+  // The mesh is y up: turning the up axis turns the view.
+  const zUp = await page.screenshot();
+  await page.selectOption('#up', 'y');
+  await page.waitForTimeout(100);
+  check(!zUp.equals(await page.screenshot()), 'choosing the up axis turns the view');
   await page.screenshot({ path: path.join(outDir, 'viewer-split.png') });
 
   // The other layouts draw too.

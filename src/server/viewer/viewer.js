@@ -64,6 +64,13 @@
     const l = Math.hypot(a[0], a[1], a[2]) || 1;
     return [a[0] / l, a[1] / l, a[2] / l];
   };
+  /** Turns a cloud's up axis to z (column-major, as GL takes it). */
+  const UP = {
+    z: { axis: 2, model: new Float32Array([1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1]) },
+    y: { axis: 1, model: new Float32Array([1, 0, 0, 0, 0, 0, 1, 0, 0, -1, 0, 0, 0, 0, 0, 1]) },
+    x: { axis: 0, model: new Float32Array([0, 0, 1, 0, 0, 1, 0, 0, -1, 0, 0, 0, 0, 0, 0, 1]) },
+  };
+
   const dot = (a, b) => a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
 
   function lookAt(eye, target, up) {
@@ -142,6 +149,8 @@
       this.colour = 'displacement';
       this.displacementRange = [0, 1];
       this.heightRange = [0, 1];
+      this.bounds = null;
+      this.up = 'z';
       this.radius = 1;
       this.resetCamera();
       this.pending = false;
@@ -203,6 +212,7 @@
       const n = cloud.count;
       const rgba = new Uint8Array(4 * n);
       const byHeight = this.colour === 'height';
+      const axis = UP[this.up].axis;
       const [lo, hi] = byHeight ? this.heightRange : this.displacementRange;
       const scale = 255 / Math.max(hi - lo, 1e-30);
       const flat = this.colour === 'flat';
@@ -211,7 +221,7 @@
           rgba.set([209, 214, 224, 255], 4 * i);
           continue;
         }
-        const v = byHeight ? cloud.positions[3 * i + 2] : cloud.values[i];
+        const v = byHeight ? cloud.positions[3 * i + axis] : cloud.values[i];
         const c = Math.min(255, Math.max(0, Math.round((v - lo) * scale))) || 0;
         rgba[4 * i] = this.lut[3 * c];
         rgba[4 * i + 1] = this.lut[3 * c + 1];
@@ -238,11 +248,26 @@
       this.clouds[which] = null;
     }
 
-    /** Frames a cloud of this half-extent, centred on the origin. */
-    frame(radius, heightRange) {
+    /** Frames a cloud of these bounds (its positions are relative to the
+     *  centre of its box). */
+    frame(bounds) {
+      const { lo, hi } = bounds;
+      const radius = 0.5 * Math.hypot(hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]);
       this.radius = radius > 0 && Number.isFinite(radius) ? radius : 1;
-      this.heightRange = heightRange;
+      this.bounds = bounds;
+      this.setUp(this.up);
       this.resetCamera();
+    }
+
+    setUp(up) {
+      this.up = up;
+      const axis = UP[up].axis;
+      if (this.bounds) this.heightRange = [this.bounds.lo[axis], this.bounds.hi[axis]];
+      if (this.colour === 'height') {
+        this.recolour('input');
+        this.recolour('output');
+      }
+      this.request();
     }
 
     resetCamera() {
@@ -290,7 +315,8 @@
       const d = this.camera.distance;
       const near = Math.max(d - 4 * this.radius, d * 0.01, 1e-6);
       const far = d + 4 * this.radius;
-      return multiply(perspective(Math.PI / 4, aspect, near, far), lookAt(this.eye(), this.camera.target, [0, 0, 1]));
+      const view = lookAt(this.eye(), this.camera.target, [0, 0, 1]);
+      return multiply(perspective(Math.PI / 4, aspect, near, far), multiply(view, UP[this.up].model));
     }
 
     /** Draws at the next animation frame (many requests, one frame). */
@@ -552,7 +578,7 @@
   function updateLegend() {
     const r = view.renderer;
     $('legend').hidden = r.colour === 'flat';
-    if (r.colour === 'height') legend(r.heightRange, 'height (z, cloud units, from the centre)');
+    if (r.colour === 'height') legend(r.heightRange, `height (${r.up}, cloud units, from the centre)`);
     else legend(r.displacementRange, r.clouds.output
       ? 'displacement (cloud units; top: 99th percentile)'
       : 'displacement (after filtering)');
@@ -578,9 +604,7 @@
       }
     }
     if (reframe) {
-      const b = bounds(inPos);
-      const radius = 0.5 * Math.hypot(b.hi[0] - b.lo[0], b.hi[1] - b.lo[1], b.hi[2] - b.lo[2]);
-      r.frame(radius, [b.lo[2], b.hi[2]]);
+      r.frame(bounds(inPos));
       // Dots that fill the surface without blotting it: larger for sparse clouds.
       r.pointSize = Math.min(6, Math.max(1.5, Math.round(2 * Math.sqrt(2e5 / Math.max(keep.length, 1))) / 2));
       $('size').value = String(r.pointSize);
@@ -769,6 +793,7 @@
     $('cancel').addEventListener('click', () => {
       if (view.job) fetch(view.job.url, { method: 'DELETE' });
     });
+    $('up').addEventListener('change', (e) => { r.setUp(e.target.value); updateLegend(); });
     $('mode').addEventListener('change', (e) => { r.mode = e.target.value; layout(); });
     $('size').addEventListener('input', (e) => { r.pointSize = Number(e.target.value); r.request(); });
     $('colour').addEventListener('change', (e) => { r.setColouring(e.target.value); updateLegend(); });
