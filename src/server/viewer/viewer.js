@@ -520,6 +520,8 @@
     setState('error');
     status('');
     $('progress').hidden = true;
+    // The same file may be tried again with other options.
+    $('refilter').disabled = !view.bytes;
   }
 
   function clearError() {
@@ -610,7 +612,8 @@
       $('size').value = String(r.pointSize);
     }
     const max = percentile99(values);
-    r.displacementRange = [0, max > 0 ? max : 1];
+    // Nothing moved (steps 0): an honest 0 to 0 scale.
+    r.displacementRange = [0, max > 0 ? max : 0];
     r.upload('input', inPos, values);
     if (outPos) {
       // Removed outliers leave the clouds unpaired: the output is drawn flat-valued.
@@ -695,7 +698,7 @@
       const h = (name) => res.headers.get(name);
       stat('points', Number(h('x-point-count')).toLocaleString('en'));
       const level = h('x-noise-level');
-      stat('noise', level === null ? 'fixed α (not estimated)' : `${(100 * Number(level)).toFixed(2)} % of the radius`);
+      stat('noise', level === null ? 'not estimated (α or steps given)' : `${(100 * Number(level)).toFixed(2)} % of the radius`);
       stat('queue', formatSeconds(Number(h('x-queue-time'))));
       stat('inference', formatSeconds(Number(h('x-inference-time'))));
       stat('total', formatSeconds(Number(h('x-total-time'))));
