@@ -3,8 +3,8 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 use hybridpf_engine::{
-    BackendKind, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, StepRule, TileConfig,
-    filter_positions_tiled,
+    BackendKind, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, PlannedSteps, StepRule,
+    TileConfig, filter_positions_tiled,
 };
 use hybridpf_model::StepSchedule;
 use hybridpf_pointcloud::outliers::{
@@ -86,12 +86,30 @@ pub struct FilterArgs {
     /// (PLY/PCD property, LAS extra bytes).
     #[arg(long, env = "HYBRIDPF_EMIT", value_parser = ["displacement"])]
     pub emit: Option<String>,
-    /// Largest accepted input, in points.
+    /// Largest input held in memory, in points (a streamed LAS/LAZ scene
+    /// has no limit).
     #[arg(long, env = "HYBRIDPF_MAX_POINTS", default_value_t = 20_000_000)]
     pub max_points: usize,
-    /// Largest accepted input file, in bytes.
+    /// Largest input file held in memory, in bytes.
     #[arg(long, env = "HYBRIDPF_MAX_BYTES", default_value_t = 4 << 30)]
     pub max_bytes: usize,
+    /// LAS/LAZ scenes read and written in blocks, their tiles spilled to
+    /// --scratch-dir, so memory stays flat however many points: `auto`
+    /// (above 2M points, when the options allow: outliers keep, no --emit),
+    /// `always` or `never`.
+    #[arg(long, env = "HYBRIDPF_STREAM", value_enum, default_value_t = Stream::Auto)]
+    pub stream: Stream,
+    /// Where a streamed scene's scratch files go (about 56 bytes per point,
+    /// removed at the end); default: the output's directory.
+    #[arg(long, env = "HYBRIDPF_SCRATCH_DIR")]
+    pub scratch_dir: Option<PathBuf>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Stream {
+    Auto,
+    Always,
+    Never,
 }
 
 #[derive(Clone, Copy, Debug)]
@@ -197,6 +215,9 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
         ..ReadLimits::default()
     };
     let outlier_options = args.outlier_options()?;
+    if let Some(reader) = crate::commands::scene::streamed_input(&args)? {
+        return crate::commands::scene::run(&args, reader);
+    }
     let mut cloud = read_cloud(&args.input, &limits, args.input_format)?;
     let total = cloud.point_count();
     let original = cloud.take_positions();
@@ -216,63 +237,16 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
             read
         );
     }
-    let config = PatchConfig {
-        patch_size: args.patch_size,
-        coverage: args.coverage,
-    };
-
-    let (mut denoiser, rule): (Box<dyn PatchDenoiser>, StepRule) = if args.iterations == Some(0) {
-        (
-            Box::new(Identity),
-            StepRule::Fixed(StepSchedule {
-                iterations: 0,
-                ..StepSchedule::default()
-            }),
-        )
-    } else {
-        let (model, meta, device) = crate::models::load_on(args.backend, args.model.as_deref())?;
-        if meta.placeholder {
-            eprintln!(
-                "warning: the model is a placeholder, not a trained denoiser ({})",
-                meta.provenance
-            );
-        }
-        let rule = match args.alpha {
-            Alpha::Fixed(alpha) => StepRule::Fixed(StepSchedule {
-                alpha: alpha as f32,
-                iterations: args.iterations.unwrap_or(meta.default_iterations()),
-            }),
-            Alpha::Auto => StepRule::Auto {
-                table: meta.schedule.clone(),
-                iterations: args.iterations,
-            },
-        };
-        (Box::new(ModelDenoiser::new(model, device)), rule)
-    };
-
-    let bar = if std::io::stderr().is_terminal() {
-        ProgressBar::new(0)
-    } else {
-        ProgressBar::hidden()
-    };
-    let tiles = TileConfig {
-        max_points: args.tile_points,
-        halo: args.tile_halo,
-    };
+    let config = args.patch_config();
+    let (mut denoiser, rule) = args.denoiser()?;
+    let tiles = args.tile_config();
     // One tile counts patches; several count points of finished cores.
     let unit = if tiles.max_points == 0 || to_filter.len() <= tiles.max_points {
         "patches"
     } else {
         "points"
     };
-    bar.set_style(
-        ProgressStyle::with_template(&format!(
-            "{{spinner}} {{msg}} [{{bar:30}}] {{pos}}/{{len}} {unit}, ETA {{eta}}"
-        ))
-        .expect("static template")
-        .progress_chars("=> "),
-    );
-    bar.set_message(format!("{} points", to_filter.len()));
+    let bar = progress_bar(unit, to_filter.len());
     let (filtered, planned) = filter_positions_tiled(
         &to_filter,
         &config,
@@ -287,42 +261,7 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
     )
     .map_err(|e| CliError::Pipeline(e.to_string()))?;
     bar.finish_and_clear();
-    if planned.len() > 1 {
-        let levels: Vec<f64> = planned.iter().filter_map(|p| p.cloud_level).collect();
-        if !levels.is_empty() {
-            let lo = levels.iter().copied().fold(f64::INFINITY, f64::min);
-            let hi = levels.iter().copied().fold(0.0, f64::max);
-            eprintln!(
-                "alpha=auto: {} tiles, estimated noise {:.2}–{:.2} % of a tile's bounding radius, {} patches",
-                planned.len(),
-                lo * 100.0,
-                hi * 100.0,
-                planned.iter().map(|p| p.steps.len()).sum::<usize>()
-            );
-        }
-    } else if let Some(level) = planned[0].cloud_level {
-        let planned = &planned[0];
-        let (lo, hi) = planned.level_range();
-        let velocity = planned.steps.first().map_or(0, |s| s.velocity_steps);
-        let plural = |n: usize| if n == 1 { "" } else { "s" };
-        let velocity = if velocity > 0 {
-            format!(
-                "{velocity} velocity step{} then ",
-                plural(velocity as usize)
-            )
-        } else {
-            String::new()
-        };
-        let score = format!("{} step{}", planned.iterations, plural(planned.iterations));
-        eprintln!(
-            "alpha=auto: estimated noise {:.2} % of the bounding radius ({:.2}–{:.2} % over {} patches), median α {:.2}, {velocity}{score}",
-            level * 100.0,
-            lo * 100.0,
-            hi * 100.0,
-            planned.steps.len(),
-            planned.median_alpha(),
-        );
-    }
+    report_plans(&planned);
     let skipped = total - read;
     if skipped > 0 {
         eprintln!("{skipped} points without finite coordinates were kept as they were");
@@ -363,4 +302,110 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
         );
     }
     Ok(())
+}
+
+impl FilterArgs {
+    pub(crate) fn patch_config(&self) -> PatchConfig {
+        PatchConfig {
+            patch_size: self.patch_size,
+            coverage: self.coverage,
+        }
+    }
+
+    pub(crate) fn tile_config(&self) -> TileConfig {
+        TileConfig {
+            max_points: self.tile_points,
+            halo: self.tile_halo,
+        }
+    }
+
+    /// The model (or none, for `--iterations 0`) and how it steps.
+    pub(crate) fn denoiser(&self) -> Result<(Box<dyn PatchDenoiser>, StepRule), CliError> {
+        if self.iterations == Some(0) {
+            return Ok((
+                Box::new(Identity),
+                StepRule::Fixed(StepSchedule {
+                    iterations: 0,
+                    ..StepSchedule::default()
+                }),
+            ));
+        }
+        let (model, meta, device) = crate::models::load_on(self.backend, self.model.as_deref())?;
+        if meta.placeholder {
+            eprintln!(
+                "warning: the model is a placeholder, not a trained denoiser ({})",
+                meta.provenance
+            );
+        }
+        let rule = match self.alpha {
+            Alpha::Fixed(alpha) => StepRule::Fixed(StepSchedule {
+                alpha: alpha as f32,
+                iterations: self.iterations.unwrap_or(meta.default_iterations()),
+            }),
+            Alpha::Auto => StepRule::Auto {
+                table: meta.schedule.clone(),
+                iterations: self.iterations,
+            },
+        };
+        Ok((Box::new(ModelDenoiser::new(model, device)), rule))
+    }
+}
+
+/// A progress bar on a terminal (hidden otherwise) counting `unit`.
+pub(crate) fn progress_bar(unit: &str, points: usize) -> ProgressBar {
+    let bar = if std::io::stderr().is_terminal() {
+        ProgressBar::new(0)
+    } else {
+        ProgressBar::hidden()
+    };
+    bar.set_style(
+        ProgressStyle::with_template(&format!(
+            "{{spinner}} {{msg}} [{{bar:30}}] {{pos}}/{{len}} {unit}, ETA {{eta}}"
+        ))
+        .expect("static template")
+        .progress_chars("=> "),
+    );
+    bar.set_message(format!("{points} points"));
+    bar
+}
+
+/// The summary line of `alpha=auto`: the estimated noise, per tile or for
+/// the cloud.
+pub(crate) fn report_plans(planned: &[PlannedSteps]) {
+    if planned.len() > 1 {
+        let levels: Vec<f64> = planned.iter().filter_map(|p| p.cloud_level).collect();
+        if !levels.is_empty() {
+            let lo = levels.iter().copied().fold(f64::INFINITY, f64::min);
+            let hi = levels.iter().copied().fold(0.0, f64::max);
+            eprintln!(
+                "alpha=auto: {} tiles, estimated noise {:.2}–{:.2} % of a tile's bounding radius, {} patches",
+                planned.len(),
+                lo * 100.0,
+                hi * 100.0,
+                planned.iter().map(|p| p.steps.len()).sum::<usize>()
+            );
+        }
+    } else if let Some(level) = planned[0].cloud_level {
+        let planned = &planned[0];
+        let (lo, hi) = planned.level_range();
+        let velocity = planned.steps.first().map_or(0, |s| s.velocity_steps);
+        let plural = |n: usize| if n == 1 { "" } else { "s" };
+        let velocity = if velocity > 0 {
+            format!(
+                "{velocity} velocity step{} then ",
+                plural(velocity as usize)
+            )
+        } else {
+            String::new()
+        };
+        let score = format!("{} step{}", planned.iterations, plural(planned.iterations));
+        eprintln!(
+            "alpha=auto: estimated noise {:.2} % of the bounding radius ({:.2}–{:.2} % over {} patches), median α {:.2}, {velocity}{score}",
+            level * 100.0,
+            lo * 100.0,
+            hi * 100.0,
+            planned.steps.len(),
+            planned.median_alpha(),
+        );
+    }
 }

@@ -5,3 +5,4 @@ pub mod info;
 pub mod noise;
 pub mod render;
 pub mod sample;
+pub mod scene;

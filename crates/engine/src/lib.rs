@@ -1,5 +1,6 @@
 //! The protocol-free engine: patching a cloud, running patches through a
-//! denoiser, stitching the results back. Knows neither files nor sockets.
+//! denoiser, stitching the results back. Knows neither formats nor sockets
+//! (a scene larger than memory is spilled to scratch files, `scene`).
 
 pub mod admission;
 pub mod executor;
@@ -7,6 +8,7 @@ pub mod metrics;
 pub mod patching;
 pub mod pipeline;
 pub mod queue;
+pub mod scene;
 pub mod tiles;
 
 pub use executor::{BackendKind, ModelDenoiser};

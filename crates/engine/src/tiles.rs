@@ -1,5 +1,7 @@
 //! Spatial tiles for clouds larger than one: the cloud is split at medians
-//! (along each box's longest axis) into cores of at most `max_points`; each
+//! (along each box's longest axis, from a sample of at most [`PLAN_SAMPLE`]
+//! points, so that `scene` plans a scene on disk the same way) into cores of
+//! at most about `max_points`; each
 //! tile is filtered with its core plus a halo of every point within a margin
 //! of the core's box, and only the core's results are kept, so no patch of a
 //! core point is cut at a tile edge.
@@ -66,42 +68,51 @@ impl Tile {
     }
 }
 
+/// At most this many points are looked at to place the splits; a larger
+/// cloud is planned from every k-th point (so a scene streamed from disk is
+/// planned exactly as the same cloud in memory).
+pub const PLAN_SAMPLE: usize = 1 << 20;
+
+/// Every how many points the planning sample takes one.
+pub fn sample_stride(points: usize) -> usize {
+    points.div_ceil(PLAN_SAMPLE).max(1)
+}
+
 /// Splits `points` into tiles (a single tile when they fit in one).
 pub fn plan_tiles(points: &[[f64; 3]], tiles: &TileConfig, patch: &PatchConfig) -> Vec<Tile> {
-    let all: Vec<u32> = (0..points.len() as u32).collect();
     if tiles.max_points == 0 || points.len() <= tiles.max_points {
         return vec![Tile {
-            core: all,
+            core: (0..points.len() as u32).collect(),
             halo: Vec::new(),
         }];
     }
-    let mut leaves = Vec::new();
-    split(points, all, tiles.max_points, &mut leaves);
+    let stride = sample_stride(points.len());
+    let sample: Vec<[f64; 3]> = points.iter().step_by(stride).copied().collect();
+    let tree = TileTree::build(sample, stride, tiles.max_points);
+    let mut leaves = vec![Vec::new(); tree.leaves()];
+    for (i, p) in points.iter().enumerate() {
+        leaves[tree.leaf(p)].push(i as u32);
+    }
+    leaves.retain(|l| !l.is_empty());
+    let gather =
+        |idx: &[u32]| -> Vec<[f64; 3]> { idx.iter().map(|&i| points[i as usize]).collect() };
     let boxes: Vec<([f64; 3], [f64; 3])> = leaves
         .iter()
-        .map(|l| {
-            let pts: Vec<[f64; 3]> = l.iter().map(|&i| points[i as usize]).collect();
-            bounds(&pts).expect("leaves are not empty")
-        })
+        .map(|l| bounds(&gather(l)).expect("leaves are not empty"))
         .collect();
     leaves
         .iter()
         .enumerate()
         .map(|(t, core)| {
-            let margin = patch_radius(points, core, patch.patch_size) * tiles.halo;
-            let (lo, hi) = boxes[t];
-            let (lo, hi) = (lo.map(|v| v - margin), hi.map(|v| v + margin));
-            let inside = |p: &[f64; 3]| (0..3).all(|a| p[a] >= lo[a] && p[a] <= hi[a]);
+            let window = halo_window(&gather(core), boxes[t], patch.patch_size, tiles.halo);
             let mut halo = Vec::new();
             for (u, other) in leaves.iter().enumerate() {
-                let (olo, ohi) = boxes[u];
-                let overlaps = (0..3).all(|a| olo[a] <= hi[a] && ohi[a] >= lo[a]);
-                if u != t && overlaps {
+                if u != t && overlaps(boxes[u], window) {
                     halo.extend(
                         other
                             .iter()
                             .copied()
-                            .filter(|&i| inside(&points[i as usize])),
+                            .filter(|&i| inside(&points[i as usize], window)),
                     );
                 }
             }
@@ -113,35 +124,136 @@ pub fn plan_tiles(points: &[[f64; 3]], tiles: &TileConfig, patch: &PatchConfig) 
         .collect()
 }
 
-/// Median splits along the longest axis until every leaf fits.
-fn split(points: &[[f64; 3]], mut idx: Vec<u32>, max: usize, out: &mut Vec<Vec<u32>>) {
-    if idx.len() <= max {
-        out.push(idx);
-        return;
+/// The box a tile reads: its core's box grown by `halo` patch radii.
+pub(crate) fn halo_window(
+    core: &[[f64; 3]],
+    (lo, hi): ([f64; 3], [f64; 3]),
+    patch_size: usize,
+    halo: f64,
+) -> ([f64; 3], [f64; 3]) {
+    let margin = patch_radius(core, patch_size) * halo;
+    (lo.map(|v| v - margin), hi.map(|v| v + margin))
+}
+
+pub(crate) fn overlaps(a: ([f64; 3], [f64; 3]), b: ([f64; 3], [f64; 3])) -> bool {
+    (0..3).all(|k| a.0[k] <= b.1[k] && a.1[k] >= b.0[k])
+}
+
+pub(crate) fn inside(p: &[f64; 3], (lo, hi): ([f64; 3], [f64; 3])) -> bool {
+    (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k])
+}
+
+/// Axis-aligned splits at the sample's medians (along each box's longest
+/// axis), down to leaves of at most `max_points` points (a sample point
+/// stands for `stride` points): which tile's core each point is in.
+#[derive(Clone, Debug)]
+pub struct TileTree {
+    nodes: Vec<Node>,
+    leaves: usize,
+}
+
+#[derive(Clone, Copy, Debug)]
+enum Node {
+    Leaf(usize),
+    /// Points with `p[axis] < at` go left.
+    Split {
+        axis: usize,
+        at: f64,
+        left: usize,
+        right: usize,
+    },
+}
+
+impl TileTree {
+    pub fn build(sample: Vec<[f64; 3]>, stride: usize, max_points: usize) -> Self {
+        let mut tree = TileTree {
+            nodes: Vec::new(),
+            leaves: 0,
+        };
+        tree.grow(sample, stride.max(1), max_points.max(1));
+        tree
     }
-    let pts: Vec<[f64; 3]> = idx.iter().map(|&i| points[i as usize]).collect();
-    let (lo, hi) = bounds(&pts).expect("not empty");
-    let axis = (0..3)
-        .max_by(|&a, &b| (hi[a] - lo[a]).total_cmp(&(hi[b] - lo[b])))
-        .expect("three axes");
-    let mid = idx.len() / 2;
-    idx.select_nth_unstable_by(mid, |&a, &b| {
-        points[a as usize][axis].total_cmp(&points[b as usize][axis])
-    });
-    let right = idx.split_off(mid);
-    split(points, idx, max, out);
-    split(points, right, max, out);
+
+    pub fn leaves(&self) -> usize {
+        self.leaves
+    }
+
+    /// The leaf `p` falls in.
+    pub fn leaf(&self, p: &[f64; 3]) -> usize {
+        let mut at = 0;
+        loop {
+            match self.nodes[at] {
+                Node::Leaf(l) => return l,
+                Node::Split {
+                    axis,
+                    at: v,
+                    left,
+                    right,
+                } => at = if p[axis] < v { left } else { right },
+            }
+        }
+    }
+
+    fn grow(&mut self, pts: Vec<[f64; 3]>, stride: usize, max: usize) -> usize {
+        let id = self.nodes.len();
+        self.nodes.push(Node::Leaf(0));
+        if pts.len().saturating_mul(stride) > max
+            && let Some((axis, at)) = median_split(&pts)
+        {
+            let (l, r): (Vec<[f64; 3]>, Vec<[f64; 3]>) =
+                pts.into_iter().partition(|p| p[axis] < at);
+            let left = self.grow(l, stride, max);
+            let right = self.grow(r, stride, max);
+            self.nodes[id] = Node::Split {
+                axis,
+                at,
+                left,
+                right,
+            };
+        } else {
+            self.nodes[id] = Node::Leaf(self.leaves);
+            self.leaves += 1;
+        }
+        id
+    }
+}
+
+/// The median of the longest axis that has two values, moved up past ties
+/// where needed so that both sides are non-empty; None if every point is
+/// the same.
+fn median_split(pts: &[[f64; 3]]) -> Option<(usize, f64)> {
+    let (lo, hi) = bounds(pts)?;
+    let mut axes = [0, 1, 2];
+    axes.sort_by(|&a, &b| (hi[b] - lo[b]).total_cmp(&(hi[a] - lo[a])));
+    for axis in axes {
+        if !(hi[axis] > lo[axis]) {
+            continue;
+        }
+        let mut values: Vec<f64> = pts.iter().map(|p| p[axis]).collect();
+        let mid = values.len() / 2;
+        let (_, &mut median, _) = values.select_nth_unstable_by(mid, f64::total_cmp);
+        let at = if values.iter().any(|&v| v < median) {
+            median
+        } else {
+            values
+                .iter()
+                .copied()
+                .filter(|&v| v > median)
+                .fold(f64::INFINITY, f64::min)
+        };
+        return Some((axis, at));
+    }
+    None
 }
 
 /// A patch's reach in the core: the upper quartile of the distances from a
 /// sample of its points to their K-th nearest core neighbour (edge points,
 /// whose neighbourhoods the core cuts, inflate the largest ones).
-fn patch_radius(points: &[[f64; 3]], core: &[u32], k: usize) -> f64 {
-    let pts: Vec<[f64; 3]> = core.iter().map(|&i| points[i as usize]).collect();
-    let index = KdIndex::new(&pts);
-    let k = k.clamp(1, pts.len());
-    let step = (pts.len() / 32).max(1);
-    let mut reach: Vec<f64> = pts
+fn patch_radius(core: &[[f64; 3]], k: usize) -> f64 {
+    let index = KdIndex::new(core);
+    let k = k.clamp(1, core.len());
+    let step = (core.len() / 32).max(1);
+    let mut reach: Vec<f64> = core
         .iter()
         .step_by(step)
         .map(|p| index.knn(p, k).last().map_or(0.0, |n| n.dist2.sqrt()))
@@ -173,7 +285,7 @@ pub fn filter_positions_tiled(
     let mut out = points.to_vec();
     let mut planned = Vec::with_capacity(plan.len());
     for tile in &plan {
-        let members = tile.members(&points);
+        let members = tile.members(points);
         let core = tile.core.len();
         let (filtered, steps) = filter_core(
             &members,

@@ -41,4 +41,6 @@ pub enum LasError {
     ClassOutOfRange { class: u8, format: u8 },
     #[error("{0}")]
     Unsupported(String),
+    #[error("{0}")]
+    Io(String),
 }

@@ -64,6 +64,22 @@ impl LasHeader {
         }
     }
 
+    /// A record's X/Y/Z (stored integer × scale + offset).
+    pub fn position(&self, record: &[u8]) -> [f64; 3] {
+        let mut p = [0.0; 3];
+        for (a, v) in p.iter_mut().enumerate() {
+            *v = i32_at(record, 4 * a) as f64 * self.scale[a] + self.offset[a];
+        }
+        p
+    }
+
+    /// A record's ASPRS classification (formats 0–5: the low five bits;
+    /// 6–10: the whole byte).
+    pub fn classification(&self, record: &[u8]) -> u8 {
+        let (offset, mask) = self.classification_field();
+        record[offset] & mask
+    }
+
     /// The return number of a record (1-based; 0 where the file says 0).
     pub(super) fn return_number(&self, record: &[u8]) -> u8 {
         if self.point_format >= 6 {

@@ -14,11 +14,13 @@ mod error;
 mod extra;
 mod header;
 mod read;
+mod stream;
 mod write;
 
 pub use error::LasError;
 pub use header::{LasHeader, POINT_FORMAT_SIZES};
 pub use read::read_las;
+pub use stream::{LasFileReader, LasFileWriter};
 pub use write::{QuantisationReport, write_las};
 
 /// A LAS or LAZ file: positions in f64 (the source of truth for X/Y/Z on
@@ -69,8 +71,7 @@ impl LasCloud {
     /// The ASPRS classification of point `i` (formats 0–5: the low five bits;
     /// 6–10: the whole byte).
     pub fn classification(&self, i: usize) -> u8 {
-        let (offset, mask) = self.header.classification_field();
-        self.record(i)[offset] & mask
+        self.header.classification(self.record(i))
     }
 
     /// Sets the classification of point `i`, keeping the flag bits that share

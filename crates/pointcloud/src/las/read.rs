@@ -1,7 +1,7 @@
 //! LAS/LAZ reader over a complete byte buffer: every size the header declares
 //! is checked against the bytes present before anything is allocated from it.
 
-use std::io::Cursor;
+use std::io::{Cursor, Read, Seek, SeekFrom};
 use std::panic::{AssertUnwindSafe, catch_unwind};
 
 use super::LasCloud;
@@ -15,11 +15,11 @@ pub(super) const LASZIP_RECORD_ID: u16 = 22204;
 
 /// Bytes decompressed per call: memory grows with what the data really
 /// holds, not with what the header claims.
-const LAZ_BLOCK_BYTES: usize = 8 << 20;
+pub(super) const LAZ_BLOCK_BYTES: usize = 8 << 20;
 
 /// The most LAZ may expand: a thousand times its compressed bytes (LASzip
 /// reaches 5–20× on real scans, ~100× on degenerate ones), plus 64 MiB.
-fn max_decompressed(compressed: usize) -> u128 {
+pub(super) fn max_decompressed(compressed: usize) -> u128 {
     compressed as u128 * 1000 + (64 << 20)
 }
 
@@ -97,14 +97,10 @@ pub fn read_las(data: &[u8], limits: &ReadLimits) -> Result<LasCloud, LasError> 
             (records, tail, Some(payload.to_vec()), tail_start)
         }
     };
-    let mut positions = Vec::with_capacity(n);
-    for record in records.chunks_exact(len) {
-        let mut p = [0.0; 3];
-        for (a, v) in p.iter_mut().enumerate() {
-            *v = i32_at(record, 4 * a) as f64 * header.scale[a] + header.offset[a];
-        }
-        positions.push(p);
-    }
+    let positions = records
+        .chunks_exact(len)
+        .map(|r| header.position(r))
+        .collect();
     Ok(LasCloud {
         positions,
         header,
@@ -116,7 +112,10 @@ pub fn read_las(data: &[u8], limits: &ReadLimits) -> Result<LasCloud, LasError> 
     })
 }
 
-fn find_laszip_vlr<'a>(data: &'a [u8], header: &LasHeader) -> Result<Option<&'a [u8]>, LasError> {
+pub(super) fn find_laszip_vlr<'a>(
+    data: &'a [u8],
+    header: &LasHeader,
+) -> Result<Option<&'a [u8]>, LasError> {
     let (spans, _) = vlr_spans(data, header)?;
     Ok(spans
         .into_iter()
@@ -124,7 +123,7 @@ fn find_laszip_vlr<'a>(data: &'a [u8], header: &LasHeader) -> Result<Option<&'a 
 }
 
 /// COPC puts its info VLR (user "copc", record 1) first.
-fn is_copc(data: &[u8], header: &LasHeader) -> Result<bool, LasError> {
+pub(super) fn is_copc(data: &[u8], header: &LasHeader) -> Result<bool, LasError> {
     let (spans, _) = vlr_spans(data, header)?;
     Ok(spans.iter().any(|&(s, _, _)| {
         let user = data[s + 2..s + 18].split(|&b| b == 0).next().unwrap_or(&[]);
@@ -170,34 +169,42 @@ pub(super) fn vlr_spans(
 }
 
 /// The chunk table's declared size, checked before laz-rs sizes a buffer by
-/// it: no more chunks than the points need, and the table inside the file.
-fn check_chunk_table(data: &[u8], header: &LasHeader, chunk_size: u32) -> Result<(), LasError> {
-    let start = header.offset_to_point_data as usize;
+/// it: no more chunks than the points need, and the table inside the file
+/// (`len` bytes, read through `file`).
+fn check_chunk_table<R: Read + Seek>(
+    file: &mut R,
+    len: u64,
+    header: &LasHeader,
+    chunk_size: u32,
+) -> Result<(), LasError> {
+    let start = header.offset_to_point_data as u64;
     let bad = |m: String| Err(LasError::Laz(m));
-    let Some(offset) = data.get(start..start + 8) else {
+    if start + 8 > len {
         return bad("the point data is shorter than its chunk-table offset".into());
-    };
-    let mut table = i64::from_le_bytes(offset.try_into().expect("8 bytes"));
+    }
+    let mut table = i64::from_le_bytes(bytes_at(file, start)?);
     if table == -1 {
         // Written by a streaming writer: the offset is in the last 8 bytes.
-        let tail = &data[data.len().saturating_sub(8)..];
-        table = i64::from_le_bytes(tail.try_into().unwrap_or([0xff; 8]));
+        table = if len >= 8 {
+            i64::from_le_bytes(bytes_at(file, len - 8)?)
+        } else {
+            -1
+        };
     }
-    if table < (start + 8) as i64 || table as u128 + 8 > data.len() as u128 {
+    if table < (start + 8) as i64 || table as u128 + 8 > len as u128 {
         return bad(format!(
-            "the chunk table is said to start at byte {table}, outside the point data ({}–{})",
+            "the chunk table is said to start at byte {table}, outside the point data ({}–{len})",
             start + 8,
-            data.len()
         ));
     }
-    let count = u32_at(data, table as usize + 4) as u64;
+    let count = u32::from_le_bytes(bytes_at(file, table as u64 + 4)?) as u64;
     let points = header.point_count;
     let most = if chunk_size == u32::MAX {
         points
     } else {
         points.div_ceil(chunk_size.max(1) as u64)
     };
-    if count > most.max(1) || count > data.len() as u64 {
+    if count > most.max(1) || count > len {
         return bad(format!(
             "the chunk table declares {count} chunks for {points} points (at most {most})"
         ));
@@ -205,18 +212,30 @@ fn check_chunk_table(data: &[u8], header: &LasHeader, chunk_size: u32) -> Result
     Ok(())
 }
 
+/// `N` bytes at `offset` of `file`.
+fn bytes_at<R: Read + Seek, const N: usize>(
+    file: &mut R,
+    offset: u64,
+) -> Result<[u8; N], LasError> {
+    let mut buf = [0u8; N];
+    file.seek(SeekFrom::Start(offset))
+        .and_then(|_| file.read_exact(&mut buf))
+        .map_err(|e| LasError::Laz(format!("reading {N} bytes at {offset}: {e}")))?;
+    Ok(buf)
+}
+
 /// The chunk table, read once here so that its entries can be checked: the
 /// chunks' bytes must fit in the file (laz-rs sums them unchecked to seek).
-fn read_chunk_table(
-    data: &[u8],
+fn read_chunk_table<R: Read + Seek>(
+    file: &mut R,
+    len: u64,
     header: &LasHeader,
     vlr: &laz::LazVlr,
 ) -> Result<laz::laszip::ChunkTable, LasError> {
     let bad = |m: String| LasError::Laz(m);
     let table = catch_unwind(AssertUnwindSafe(|| {
-        let mut cursor = Cursor::new(data);
-        cursor.set_position(header.offset_to_point_data as u64);
-        laz::laszip::ChunkTable::read_from(&mut cursor, vlr)
+        file.seek(SeekFrom::Start(header.offset_to_point_data as u64))?;
+        laz::laszip::ChunkTable::read_from(&mut *file, vlr)
     }))
     .map_err(|_| bad("the chunk table is corrupt".into()))?
     .map_err(|e| bad(format!("chunk table: {e}")))?;
@@ -224,7 +243,7 @@ fn read_chunk_table(
         .as_ref()
         .iter()
         .try_fold(0u64, |sum, c| sum.checked_add(c.byte_count));
-    if total.is_none_or(|t| t > data.len() as u64) {
+    if total.is_none_or(|t| t > len) {
         return Err(bad(format!(
             "the chunk table's {} chunks hold more bytes than the file",
             table.len()
@@ -237,8 +256,9 @@ fn read_chunk_table(
 /// laz-rs allocates that much before reading it: every declared size is
 /// checked against its chunk's size in the chunk table first, so a small file
 /// cannot make the reader allocate gigabytes.
-fn check_layer_sizes(
-    data: &[u8],
+fn check_layer_sizes<R: Read + Seek>(
+    file: &mut R,
+    len: u64,
     header: &LasHeader,
     vlr: &laz::LazVlr,
     table: &laz::laszip::ChunkTable,
@@ -277,18 +297,18 @@ fn check_layer_sizes(
     for i in 0..chunks {
         let limit = match entries.get(i) {
             Some(chunk) => chunk.byte_count,
-            None => (data.len() as u64).saturating_sub(at),
+            None => len.saturating_sub(at),
         };
         let sizes = at + header.record_length as u64 + 4;
         let end = sizes + 4 * layers as u64;
-        if end > data.len() as u64 {
+        if end > len {
             break; // the decompressor reports the short read
         }
         let mut total = 0u64;
         for l in 0..layers {
-            total += u32_at(data, (sizes + 4 * l as u64) as usize) as u64;
+            total += u32::from_le_bytes(bytes_at(file, sizes + 4 * l as u64)?) as u64;
         }
-        if total > limit || total > data.len() as u64 {
+        if total > limit || total > len {
             return Err(bad(format!(
                 "chunk {i} declares {total} bytes of layers in {limit} bytes"
             )));
@@ -298,7 +318,14 @@ fn check_layer_sizes(
     Ok(())
 }
 
-fn decompress(data: &[u8], header: &LasHeader, payload: &[u8]) -> Result<Vec<u8>, LasError> {
+/// The laszip VLR parsed and the compressed stream's sizes checked against
+/// the file (`len` bytes through `file`) before laz-rs allocates from them.
+pub(super) fn check_laz<R: Read + Seek>(
+    file: &mut R,
+    len: u64,
+    header: &LasHeader,
+    payload: &[u8],
+) -> Result<laz::LazVlr, LasError> {
     let laz = |e: &dyn std::fmt::Display| LasError::Laz(e.to_string());
     let vlr = laz::LazVlr::from_buffer(payload).map_err(|e| laz(&e))?;
     if vlr.items_size() != header.record_length as u64 {
@@ -308,36 +335,53 @@ fn decompress(data: &[u8], header: &LasHeader, payload: &[u8]) -> Result<Vec<u8>
             header.record_length
         )));
     }
-    let n = header.point_count as usize;
-    let len = header.record_length as usize;
-    let compressed = data.len() - header.offset_to_point_data as usize;
-    if n as u128 * len as u128 > max_decompressed(compressed) {
+    let n = header.point_count;
+    let record = header.record_length as u64;
+    let compressed = len.saturating_sub(header.offset_to_point_data as u64);
+    if n as u128 * record as u128 > max_decompressed(compressed as usize) {
         return Err(LasError::Laz(format!(
-            "{compressed} compressed bytes cannot hold {n} points of {len} bytes"
+            "{compressed} compressed bytes cannot hold {n} points of {record} bytes"
         )));
     }
-    check_chunk_table(data, header, vlr.chunk_size())?;
-    let table = read_chunk_table(data, header, &vlr)?;
-    check_layer_sizes(data, header, &vlr, &table)?;
-    // laz-rs indexes its input on trust in places; a malformed stream must
-    // come back as an error, never take the process down.
-    let decoded = catch_unwind(AssertUnwindSafe(|| -> Result<Vec<u8>, LasError> {
-        let mut cursor = Cursor::new(data);
-        cursor.set_position(header.offset_to_point_data as u64);
-        let mut decompressor = laz::LasZipDecompressor::new(cursor, vlr).map_err(|e| laz(&e))?;
-        let mut records = Vec::new();
-        let mut done = 0;
-        let block_points = (LAZ_BLOCK_BYTES / len).max(1);
-        while done < n {
-            let block = (n - done).min(block_points);
-            let from = records.len();
-            records.resize(from + block * len, 0);
-            decompressor
-                .decompress_many(&mut records[from..])
-                .map_err(|e| LasError::Laz(format!("point {done}: {e}")))?;
-            done += block;
-        }
-        Ok(records)
-    }));
-    decoded.unwrap_or_else(|_| Err(LasError::Laz("the compressed point data is corrupt".into())))
+    check_chunk_table(file, len, header, vlr.chunk_size())?;
+    let table = read_chunk_table(file, len, header, &vlr)?;
+    check_layer_sizes(file, len, header, &vlr, &table)?;
+    Ok(vlr)
+}
+
+/// Decompresses `out.len()` bytes of records, a panic in laz-rs (which
+/// indexes its input on trust in places) turned into an error.
+pub(super) fn decompress_into<R: Read + Seek + Send + Sync>(
+    decompressor: &mut laz::LasZipDecompressor<'_, R>,
+    out: &mut [u8],
+    first: u64,
+) -> Result<(), LasError> {
+    catch_unwind(AssertUnwindSafe(|| decompressor.decompress_many(out)))
+        .map_err(|_| LasError::Laz("the compressed point data is corrupt".into()))?
+        .map_err(|e| LasError::Laz(format!("point {first}: {e}")))
+}
+
+fn decompress(data: &[u8], header: &LasHeader, payload: &[u8]) -> Result<Vec<u8>, LasError> {
+    let laz = |e: &dyn std::fmt::Display| LasError::Laz(e.to_string());
+    let vlr = check_laz(&mut Cursor::new(data), data.len() as u64, header, payload)?;
+    let n = header.point_count as usize;
+    let len = header.record_length as usize;
+    let mut cursor = Cursor::new(data);
+    cursor.set_position(header.offset_to_point_data as u64);
+    let mut decompressor = catch_unwind(AssertUnwindSafe(|| {
+        laz::LasZipDecompressor::new(cursor, vlr)
+    }))
+    .map_err(|_| LasError::Laz("the compressed point data is corrupt".into()))?
+    .map_err(|e| laz(&e))?;
+    let mut records = Vec::new();
+    let mut done = 0;
+    let block_points = (LAZ_BLOCK_BYTES / len).max(1);
+    while done < n {
+        let block = (n - done).min(block_points);
+        let from = records.len();
+        records.resize(from + block * len, 0);
+        decompress_into(&mut decompressor, &mut records[from..], done as u64)?;
+        done += block;
+    }
+    Ok(records)
 }

@@ -21,49 +21,15 @@ pub struct QuantisationReport {
 
 pub fn write_las(cloud: &LasCloud) -> Result<(Vec<u8>, QuantisationReport), LasError> {
     let h = &cloud.header;
-    let len = h.record_length as usize;
     let mut records = cloud.records.clone();
     let mut report = QuantisationReport::default();
-    for (i, (p, record)) in cloud
-        .positions
-        .iter()
-        .zip(records.chunks_exact_mut(len))
-        .enumerate()
-    {
-        // An axis the filter left exactly where it was decoded keeps its
-        // integer: re-quantising is not exact for every scale and offset.
-        let mut changed = false;
-        let mut requested = false;
-        for a in 0..3 {
-            let stored = i32_at(record, 4 * a);
-            if stored as f64 * h.scale[a] + h.offset[a] == p[a] {
-                continue;
-            }
-            requested = true;
-            let q = ((p[a] - h.offset[a]) / h.scale[a]).round();
-            if !(q >= i32::MIN as f64 && q <= i32::MAX as f64) {
-                return Err(LasError::CoordinateOutOfRange {
-                    index: i,
-                    axis: ['x', 'y', 'z'][a],
-                    value: p[a],
-                });
-            }
-            let q = q as i32;
-            if q != stored {
-                record[4 * a..4 * a + 4].copy_from_slice(&q.to_le_bytes());
-                changed = true;
-            }
-        }
-        if changed {
-            report.moved += 1;
-        } else if requested {
-            report.unmovable += 1;
-        }
-    }
+    requantise(h, &mut records, &cloud.positions, 0, &mut report)?;
 
     let mut prefix = cloud.prefix.clone();
     if report.moved > 0 || h.counts_changed {
-        write_bounds(&mut prefix, h, &records);
+        let mut bounds = RecordBounds::default();
+        bounds.add(h, &records);
+        bounds.write(&mut prefix, h);
     }
     if h.counts_changed {
         write_counts(&mut prefix, h, &records);
@@ -73,7 +39,8 @@ pub fn write_las(cloud: &LasCloud) -> Result<(Vec<u8>, QuantisationReport), LasE
         None => {
             let mut out = prefix;
             out.extend_from_slice(&records);
-            shift_tail_offsets(&mut out, h, cloud.tail_start);
+            let new_start = out.len() as u64;
+            shift_tail_offsets(&mut out, new_start, h, cloud.tail_start);
             out.extend_from_slice(&cloud.tail);
             out
         }
@@ -91,9 +58,8 @@ pub fn write_las(cloud: &LasCloud) -> Result<(Vec<u8>, QuantisationReport), LasE
 }
 
 /// Header offsets that point into the tail (LAS 1.4's EVLRs, LAS 1.3+'s
-/// internal waveform packets) follow it to where it now starts (`out.len()`).
-fn shift_tail_offsets(out: &mut [u8], h: &LasHeader, old_start: u64) {
-    let new_start = out.len() as u64;
+/// internal waveform packets) follow it to where it now starts.
+pub(super) fn shift_tail_offsets(out: &mut [u8], new_start: u64, h: &LasHeader, old_start: u64) {
     if new_start == old_start {
         return;
     }
@@ -128,27 +94,96 @@ fn compress(prefix: Vec<u8>, payload: &[u8], records: &[u8]) -> Result<Vec<u8>, 
     result.unwrap_or_else(|_| Err(LasError::Laz("compression failed".into())))
 }
 
-/// The header's max/min x, y, z from the quantised records.
-fn write_bounds(prefix: &mut [u8], h: &LasHeader, records: &[u8]) {
-    let mut lo = [i32::MAX; 3];
-    let mut hi = [i32::MIN; 3];
-    for record in records.chunks_exact(h.record_length as usize) {
+/// Writes `positions` into the X/Y/Z of `records` (one each), re-quantised
+/// to the file's scale and offset, and counts what that did into `report`;
+/// `first` is the first point's index in the file (for errors).
+pub(super) fn requantise(
+    h: &LasHeader,
+    records: &mut [u8],
+    positions: &[[f64; 3]],
+    first: usize,
+    report: &mut QuantisationReport,
+) -> Result<(), LasError> {
+    let len = h.record_length as usize;
+    for (i, (p, record)) in positions
+        .iter()
+        .zip(records.chunks_exact_mut(len))
+        .enumerate()
+    {
+        // An axis the filter left exactly where it was decoded keeps its
+        // integer: re-quantising is not exact for every scale and offset.
+        let mut changed = false;
+        let mut requested = false;
         for a in 0..3 {
-            let v = i32_at(record, 4 * a);
-            lo[a] = lo[a].min(v);
-            hi[a] = hi[a].max(v);
+            let stored = i32_at(record, 4 * a);
+            if stored as f64 * h.scale[a] + h.offset[a] == p[a] {
+                continue;
+            }
+            requested = true;
+            let q = ((p[a] - h.offset[a]) / h.scale[a]).round();
+            if !(q >= i32::MIN as f64 && q <= i32::MAX as f64) {
+                return Err(LasError::CoordinateOutOfRange {
+                    index: first + i,
+                    axis: ['x', 'y', 'z'][a],
+                    value: p[a],
+                });
+            }
+            let q = q as i32;
+            if q != stored {
+                record[4 * a..4 * a + 4].copy_from_slice(&q.to_le_bytes());
+                changed = true;
+            }
+        }
+        if changed {
+            report.moved += 1;
+        } else if requested {
+            report.unmovable += 1;
         }
     }
-    if records.is_empty() {
-        lo = [0; 3];
-        hi = [0; 3];
+    Ok(())
+}
+
+/// The stored X/Y/Z integers' box over the records seen so far.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct RecordBounds {
+    lo: [i32; 3],
+    hi: [i32; 3],
+}
+
+impl Default for RecordBounds {
+    fn default() -> Self {
+        Self {
+            lo: [i32::MAX; 3],
+            hi: [i32::MIN; 3],
+        }
     }
-    for a in 0..3 {
-        let max = hi[a] as f64 * h.scale[a] + h.offset[a];
-        let min = lo[a] as f64 * h.scale[a] + h.offset[a];
-        let at = OFF_BOUNDS + 16 * a;
-        prefix[at..at + 8].copy_from_slice(&max.to_le_bytes());
-        prefix[at + 8..at + 16].copy_from_slice(&min.to_le_bytes());
+}
+
+impl RecordBounds {
+    pub(super) fn add(&mut self, h: &LasHeader, records: &[u8]) {
+        for record in records.chunks_exact(h.record_length as usize) {
+            for a in 0..3 {
+                let v = i32_at(record, 4 * a);
+                self.lo[a] = self.lo[a].min(v);
+                self.hi[a] = self.hi[a].max(v);
+            }
+        }
+    }
+
+    /// The header's max/min x, y, z (zero for no records).
+    pub(super) fn write(&self, prefix: &mut [u8], h: &LasHeader) {
+        let (lo, hi) = if self.lo[0] > self.hi[0] {
+            ([0; 3], [0; 3])
+        } else {
+            (self.lo, self.hi)
+        };
+        for a in 0..3 {
+            let max = hi[a] as f64 * h.scale[a] + h.offset[a];
+            let min = lo[a] as f64 * h.scale[a] + h.offset[a];
+            let at = OFF_BOUNDS + 16 * a;
+            prefix[at..at + 8].copy_from_slice(&max.to_le_bytes());
+            prefix[at + 8..at + 16].copy_from_slice(&min.to_le_bytes());
+        }
     }
 }
 
