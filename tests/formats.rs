@@ -585,6 +585,10 @@ fn only_selected_classes_are_filtered() {
         selected > 500 && moved > selected * 9 / 10,
         "{moved} of {selected} selected moved"
     );
+    // A class no point has: nothing is filtered, the file comes back as it was.
+    let none = dir.path().join("none.las");
+    filter_ok(&input, &none, &["--classes", "99"]);
+    assert!(std::fs::read(&none).unwrap() == std::fs::read(&input).unwrap());
     // A cloud without classification cannot be selected from.
     let ply = dir.path().join("plain.ply");
     std::fs::write(
@@ -628,6 +632,17 @@ fn only_selected_classes_are_filtered() {
                 assert_eq!(a.record(i), c.record(i));
             }
         }
+        let (status, _, same) = post(
+            &format!("{}/filter?classes=99", s.http),
+            body.clone(),
+            "application/vnd.las",
+        )
+        .await;
+        assert_eq!(status, 200, "{}", String::from_utf8_lossy(&same));
+        assert!(
+            same == body,
+            "no point of class 99: the file comes back as it was"
+        );
         assert_eq!(
             post(
                 &format!("{}/filter?classes=x", s.http),

@@ -385,8 +385,9 @@ pub(crate) fn report_plans(planned: &[PlannedSteps]) {
                 planned.iter().map(|p| p.steps.len()).sum::<usize>()
             );
         }
-    } else if let Some(level) = planned[0].cloud_level {
-        let planned = &planned[0];
+    } else if let Some((planned, level)) =
+        planned.first().and_then(|p| p.cloud_level.map(|l| (p, l)))
+    {
         let (lo, hi) = planned.level_range();
         let velocity = planned.steps.first().map_or(0, |s| s.velocity_steps);
         let plural = |n: usize| if n == 1 { "" } else { "s" };

@@ -581,7 +581,12 @@ async fn handle_filter(
     .await
     .map_err(|e| ServiceError::Internal(e.to_string()))??;
     let (to_filter, original) = selection.split(original, file.displacement);
-    let (filtered, timings) = state.filter(to_filter, options).await?;
+    let (filtered, timings) = if to_filter.is_empty() && file.classes.is_some() {
+        // No point of the classes asked for: the file comes back as it was.
+        (Vec::new(), Default::default())
+    } else {
+        state.filter(to_filter, options).await?
+    };
     let (written, report) = tokio::task::spawn_blocking(move || {
         let report = cloud.apply_filtered(
             &original,

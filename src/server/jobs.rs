@@ -452,7 +452,9 @@ impl Jobs {
         .await
         .map_err(|e| ServiceError::Internal(e.to_string()))??;
         let (to_filter, original) = selection.split(original, file.displacement);
-        if to_filter.is_empty() {
+        // No point of the classes asked for is not an error: the file comes
+        // back as it was.
+        if to_filter.is_empty() && file.classes.is_none() {
             return Err(ServiceError::Malformed(
                 "the cloud has no points to filter".into(),
             ));
@@ -464,10 +466,13 @@ impl Jobs {
         let patch = state.engine.config().patch;
         let positions = Arc::new(to_filter);
         let plan_points = positions.clone();
-        let tiles =
+        let tiles = if positions.is_empty() {
+            Vec::new()
+        } else {
             tokio::task::spawn_blocking(move || plan_tiles(&plan_points, &tiles_config, &patch))
                 .await
-                .map_err(|e| ServiceError::Internal(e.to_string()))?;
+                .map_err(|e| ServiceError::Internal(e.to_string()))?
+        };
         let total = positions.len() as u64;
         self.update(id, |r| {
             r.points_total = total;

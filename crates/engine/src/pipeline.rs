@@ -221,6 +221,17 @@ pub fn filter_core(
     batch: usize,
     progress: &mut dyn FnMut(usize, usize),
 ) -> Result<(Vec<[f64; 3]>, PlannedSteps), DenoiseError> {
+    if core == 0 {
+        // Nothing selected (e.g. no point of the classes asked for): every
+        // point stays where it is.
+        let planned = PlannedSteps {
+            iterations: 0,
+            steps: Vec::new(),
+            levels: Vec::new(),
+            cloud_level: None,
+        };
+        return Ok((points.to_vec(), planned));
+    }
     let plan = PatchPlan::with_core(points, config, core);
     let planned = plan_steps(points, &plan, rule);
     let total = plan.patches.len();

@@ -502,4 +502,68 @@ mod tests {
             assert_ne!(streamed, pts);
         }
     }
+
+    #[test]
+    fn a_scene_past_the_planning_sample_is_planned_as_in_memory() {
+        // More selected points than PLAN_SAMPLE: both paths plan from every
+        // other selected point.
+        let pts = surface(crate::tiles::PLAN_SAMPLE * 8 / 7 + 70_000);
+        let skip = 8;
+        let chosen: Vec<usize> = (0..pts.len()).filter(|i| i % skip != skip - 1).collect();
+        assert_eq!(sample_stride(chosen.len()), 2);
+        let patch = PatchConfig {
+            patch_size: 100,
+            coverage: 1.0,
+        };
+        let tiles = TileConfig {
+            max_points: 200_000,
+            halo: 1.5,
+        };
+        let rule = StepRule::Fixed(StepSchedule {
+            iterations: 1,
+            ..StepSchedule::default()
+        });
+        let mut source = Memory {
+            points: pts.clone(),
+            block: 65_536,
+            skip,
+            at: 0,
+        };
+        let scene = filter_scene(
+            &mut source,
+            &std::env::temp_dir(),
+            &patch,
+            &tiles,
+            &mut Contract,
+            &rule,
+            64,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        let mut streamed = Vec::new();
+        scene
+            .reader()
+            .unwrap()
+            .next_block(pts.len(), &mut streamed)
+            .unwrap();
+        let subset: Vec<[f64; 3]> = chosen.iter().map(|&i| pts[i]).collect();
+        let (filtered, planned) = filter_positions_tiled(
+            &subset,
+            &patch,
+            &tiles,
+            &mut Contract,
+            &rule,
+            64,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        assert!(planned.len() >= 4, "{} tiles", planned.len());
+        assert_eq!(scene.planned.len(), planned.len());
+        for (&i, p) in chosen.iter().zip(&filtered) {
+            assert_eq!(streamed[i], *p, "point {i}");
+        }
+        for i in (skip - 1..pts.len()).step_by(skip) {
+            assert_eq!(streamed[i], pts[i], "point {i} is not selected");
+        }
+    }
 }
