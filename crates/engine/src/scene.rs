@@ -434,6 +434,64 @@ mod tests {
             .collect()
     }
 
+    /// `pts` (every `skip`-th one not selected) filtered as a streamed scene
+    /// and as the selected points tiled in memory, with [`Contract`]:
+    /// (streamed positions, in-memory positions put back in place, streamed
+    /// tiles, in-memory tiles).
+    fn both_ways(
+        pts: &[[f64; 3]],
+        skip: usize,
+        patch: &PatchConfig,
+        tiles: &TileConfig,
+        block: usize,
+    ) -> (Vec<[f64; 3]>, Vec<[f64; 3]>, usize, usize) {
+        let rule = StepRule::Fixed(StepSchedule {
+            iterations: 1,
+            ..StepSchedule::default()
+        });
+        let mut source = Memory {
+            points: pts.to_vec(),
+            block,
+            skip,
+            at: 0,
+        };
+        let scene = filter_scene(
+            &mut source,
+            &std::env::temp_dir(),
+            patch,
+            tiles,
+            &mut Contract,
+            &rule,
+            16,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        let mut streamed = Vec::new();
+        scene
+            .reader()
+            .unwrap()
+            .next_block(pts.len(), &mut streamed)
+            .unwrap();
+        let chosen: Vec<usize> = (0..pts.len()).filter(|i| i % skip != skip - 1).collect();
+        assert_eq!(scene.selected as usize, chosen.len());
+        let subset: Vec<[f64; 3]> = chosen.iter().map(|&i| pts[i]).collect();
+        let (filtered, planned) = filter_positions_tiled(
+            &subset,
+            patch,
+            tiles,
+            &mut Contract,
+            &rule,
+            16,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        let mut expected = pts.to_vec();
+        for (&i, p) in chosen.iter().zip(filtered) {
+            expected[i] = p;
+        }
+        (streamed, expected, scene.planned.len(), planned.len())
+    }
+
     #[test]
     fn a_streamed_scene_equals_the_same_cloud_tiled_in_memory() {
         let pts = surface(24_000);
@@ -441,63 +499,15 @@ mod tests {
             patch_size: 200,
             coverage: 1.5,
         };
-        let rule = StepRule::Fixed(StepSchedule {
-            iterations: 1,
-            ..StepSchedule::default()
-        });
-        let dir = std::env::temp_dir();
         for (max, skip) in [(3_000, usize::MAX), (5_000, 5), (100_000, usize::MAX)] {
             let tiles = TileConfig {
                 max_points: max,
                 halo: 1.5,
             };
-            let mut source = Memory {
-                points: pts.clone(),
-                block: 4_096,
-                skip,
-                at: 0,
-            };
-            let scene = filter_scene(
-                &mut source,
-                &dir,
-                &patch,
-                &tiles,
-                &mut Contract,
-                &rule,
-                8,
-                &mut |_, _| {},
-            )
-            .unwrap();
-            let mut streamed = Vec::new();
-            scene
-                .reader()
-                .unwrap()
-                .next_block(pts.len(), &mut streamed)
-                .unwrap();
-
-            let chosen: Vec<usize> = (0..pts.len()).filter(|i| i % skip != skip - 1).collect();
-            let subset: Vec<[f64; 3]> = chosen.iter().map(|&i| pts[i]).collect();
-            let (filtered, planned) = filter_positions_tiled(
-                &subset,
-                &patch,
-                &tiles,
-                &mut Contract,
-                &rule,
-                8,
-                &mut |_, _| {},
-            )
-            .unwrap();
-            let mut expected = pts.clone();
-            for (&i, p) in chosen.iter().zip(filtered) {
-                expected[i] = p;
-            }
-            assert_eq!(scene.planned.len(), planned.len(), "max {max}");
-            assert!(
-                max > pts.len() || planned.len() >= 4,
-                "{} tiles",
-                planned.len()
-            );
-            assert_eq!(scene.selected as usize, chosen.len());
+            let (streamed, expected, n_streamed, n_memory) =
+                both_ways(&pts, skip, &patch, &tiles, 4_096);
+            assert_eq!(n_streamed, n_memory, "max {max}");
+            assert!(max > pts.len() || n_memory >= 4, "{n_memory} tiles");
             assert_eq!(streamed, expected, "max {max}, skip {skip}");
             assert_ne!(streamed, pts);
         }
@@ -509,8 +519,7 @@ mod tests {
         // other selected point.
         let pts = surface(crate::tiles::PLAN_SAMPLE * 8 / 7 + 70_000);
         let skip = 8;
-        let chosen: Vec<usize> = (0..pts.len()).filter(|i| i % skip != skip - 1).collect();
-        assert_eq!(sample_stride(chosen.len()), 2);
+        assert_eq!(sample_stride(pts.len() - pts.len() / skip), 2);
         let patch = PatchConfig {
             patch_size: 100,
             coverage: 1.0,
@@ -519,49 +528,11 @@ mod tests {
             max_points: 200_000,
             halo: 1.5,
         };
-        let rule = StepRule::Fixed(StepSchedule {
-            iterations: 1,
-            ..StepSchedule::default()
-        });
-        let mut source = Memory {
-            points: pts.clone(),
-            block: 65_536,
-            skip,
-            at: 0,
-        };
-        let scene = filter_scene(
-            &mut source,
-            &std::env::temp_dir(),
-            &patch,
-            &tiles,
-            &mut Contract,
-            &rule,
-            64,
-            &mut |_, _| {},
-        )
-        .unwrap();
-        let mut streamed = Vec::new();
-        scene
-            .reader()
-            .unwrap()
-            .next_block(pts.len(), &mut streamed)
-            .unwrap();
-        let subset: Vec<[f64; 3]> = chosen.iter().map(|&i| pts[i]).collect();
-        let (filtered, planned) = filter_positions_tiled(
-            &subset,
-            &patch,
-            &tiles,
-            &mut Contract,
-            &rule,
-            64,
-            &mut |_, _| {},
-        )
-        .unwrap();
-        assert!(planned.len() >= 4, "{} tiles", planned.len());
-        assert_eq!(scene.planned.len(), planned.len());
-        for (&i, p) in chosen.iter().zip(&filtered) {
-            assert_eq!(streamed[i], *p, "point {i}");
-        }
+        let (streamed, expected, n_streamed, n_memory) =
+            both_ways(&pts, skip, &patch, &tiles, 65_536);
+        assert!(n_memory >= 4, "{n_memory} tiles");
+        assert_eq!(n_streamed, n_memory);
+        assert!(streamed == expected, "the streamed scene differs");
         for i in (skip - 1..pts.len()).step_by(skip) {
             assert_eq!(streamed[i], pts[i], "point {i} is not selected");
         }
