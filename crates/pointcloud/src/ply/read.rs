@@ -133,14 +133,15 @@ fn parse_header(data: &[u8], limits: &ReadLimits) -> Result<Header, PlyError> {
         let raw = &window[pos..pos + nl];
         pos += nl + 1;
         line_no += 1;
+        // The first line decides the line ending; in a file of LF lines a
+        // carriage return before a newline is the line's own (a comment's
+        // text keeps it, and gets it back on write).
         let raw = match raw.strip_suffix(b"\r") {
-            Some(r) => {
-                if line_no == 1 {
-                    line_ending = LineEnding::CrLf;
-                }
+            Some(r) if line_no == 1 || line_ending == LineEnding::CrLf => {
+                line_ending = LineEnding::CrLf;
                 r
             }
-            None => raw,
+            _ => raw,
         };
         let err = |message: String| PlyError::Header {
             line: line_no,
