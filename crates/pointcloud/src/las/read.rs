@@ -37,66 +37,19 @@ pub fn read_las(data: &[u8], limits: &ReadLimits) -> Result<LasCloud, LasError> 
             limit: limits.max_points,
         });
     }
-    if header.point_count == 0 {
-        return Err(LasError::EmptyCloud);
-    }
-    let laz_vlr = find_laszip_vlr(data, &header)?;
-    if is_copc(data, &header)? {
-        return Err(LasError::Unsupported(
-            "COPC (cloud-optimized LAZ) is not supported: its octree index would not survive the rewrite; translate it to plain LAZ first".into(),
-        ));
-    }
-    let compressed = LasHeader::compressed_bits(data);
     let start = header.offset_to_point_data as usize;
-    let n = header.point_count as usize;
-    let len = header.record_length as usize;
-    let (records, tail, laz_vlr, tail_start) = match (compressed, laz_vlr) {
-        (false, _) => {
-            let needed = n as u128 * len as u128;
-            if start as u128 + needed > data.len() as u128 {
-                return Err(LasError::DeclaredSizeExceedsBody {
-                    count: header.point_count,
-                    record_length: header.record_length,
-                    offset: start as u64,
-                    available: data.len(),
-                });
-            }
-            let end = start + n * len;
-            (
-                data[start..end].to_vec(),
-                data[end..].to_vec(),
-                None,
-                end as u64,
-            )
-        }
-        (true, None) => {
-            return Err(LasError::Laz(
-                "the point format is marked compressed but there is no laszip VLR".into(),
-            ));
-        }
-        (true, Some(payload)) => {
-            let waveform_internal = u16_at(data, 6) & 0b10 != 0;
-            if waveform_internal {
-                return Err(LasError::Unsupported(
-                    "LAZ with internal waveform packets is not supported".into(),
-                ));
-            }
-            let records = decompress(data, &header, payload)?;
-            let (tail, tail_start) = if header.version.1 >= 4 && header.evlr_count > 0 {
-                let s = header.evlr_start;
-                if s < start as u64 || s > data.len() as u64 {
-                    return Err(LasError::Header(format!(
-                        "EVLRs start at byte {s}, outside the file's point data and end ({start}–{})",
-                        data.len()
-                    )));
-                }
-                (data[s as usize..].to_vec(), s)
-            } else {
-                (Vec::new(), data.len() as u64)
-            };
-            (records, tail, Some(payload.to_vec()), tail_start)
-        }
+    let (laz_vlr, (tail_start, tail_end)) = layout(
+        &data[..start],
+        &header,
+        &mut Cursor::new(data),
+        data.len() as u64,
+    )?;
+    let records = match &laz_vlr {
+        None => data[start..tail_start as usize].to_vec(),
+        Some(payload) => decompress(data, &header, payload)?,
     };
+    let tail = data[tail_start as usize..tail_end as usize].to_vec();
+    let len = header.record_length as usize;
     let positions = records
         .chunks_exact(len)
         .map(|r| header.position(r))
@@ -112,10 +65,69 @@ pub fn read_las(data: &[u8], limits: &ReadLimits) -> Result<LasCloud, LasError> 
     })
 }
 
-pub(super) fn find_laszip_vlr<'a>(
-    data: &'a [u8],
+/// Where a LAS file's parts lie, checked against the file (`len` bytes,
+/// read through `file`; `prefix` is everything before the point records)
+/// before anything is sized from them: the laszip VLR's payload for LAZ, and
+/// the span after the records that a rewrite carries on (for LAS all of it,
+/// for LAZ the EVLRs).
+pub(super) fn layout<R: Read + Seek>(
+    prefix: &[u8],
     header: &LasHeader,
-) -> Result<Option<&'a [u8]>, LasError> {
+    file: &mut R,
+    len: u64,
+) -> Result<(Option<Vec<u8>>, (u64, u64)), LasError> {
+    if header.point_count == 0 {
+        return Err(LasError::EmptyCloud);
+    }
+    let payload = find_laszip_vlr(prefix, header)?.map(<[u8]>::to_vec);
+    if is_copc(prefix, header)? {
+        return Err(LasError::Unsupported(
+            "COPC (cloud-optimized LAZ) is not supported: its octree index would not survive the rewrite; translate it to plain LAZ first".into(),
+        ));
+    }
+    let start = header.offset_to_point_data as u64;
+    let tail = match (LasHeader::compressed_bits(prefix), &payload) {
+        (false, _) => {
+            let end = start as u128 + header.point_count as u128 * header.record_length as u128;
+            if end > len as u128 {
+                return Err(LasError::DeclaredSizeExceedsBody {
+                    count: header.point_count,
+                    record_length: header.record_length,
+                    offset: start,
+                    available: len as usize,
+                });
+            }
+            (end as u64, len)
+        }
+        (true, None) => {
+            return Err(LasError::Laz(
+                "the point format is marked compressed but there is no laszip VLR".into(),
+            ));
+        }
+        (true, Some(payload)) => {
+            if u16_at(prefix, 6) & 0b10 != 0 {
+                return Err(LasError::Unsupported(
+                    "LAZ with internal waveform packets is not supported".into(),
+                ));
+            }
+            check_laz(file, len, header, payload)?;
+            if header.version.1 >= 4 && header.evlr_count > 0 {
+                let s = header.evlr_start;
+                if s < start || s > len {
+                    return Err(LasError::Header(format!(
+                        "EVLRs start at byte {s}, outside the file's point data and end ({start}–{len})"
+                    )));
+                }
+                (s, len)
+            } else {
+                (len, len)
+            }
+        }
+    };
+    Ok((payload, tail))
+}
+
+fn find_laszip_vlr<'a>(data: &'a [u8], header: &LasHeader) -> Result<Option<&'a [u8]>, LasError> {
     let (spans, _) = vlr_spans(data, header)?;
     Ok(spans
         .into_iter()
@@ -123,7 +135,7 @@ pub(super) fn find_laszip_vlr<'a>(
 }
 
 /// COPC puts its info VLR (user "copc", record 1) first.
-pub(super) fn is_copc(data: &[u8], header: &LasHeader) -> Result<bool, LasError> {
+fn is_copc(data: &[u8], header: &LasHeader) -> Result<bool, LasError> {
     let (spans, _) = vlr_spans(data, header)?;
     Ok(spans.iter().any(|&(s, _, _)| {
         let user = data[s + 2..s + 18].split(|&b| b == 0).next().unwrap_or(&[]);
@@ -320,7 +332,7 @@ fn check_layer_sizes<R: Read + Seek>(
 
 /// The laszip VLR parsed and the compressed stream's sizes checked against
 /// the file (`len` bytes through `file`) before laz-rs allocates from them.
-pub(super) fn check_laz<R: Read + Seek>(
+fn check_laz<R: Read + Seek>(
     file: &mut R,
     len: u64,
     header: &LasHeader,
@@ -363,7 +375,8 @@ pub(super) fn decompress_into<R: Read + Seek + Send + Sync>(
 
 fn decompress(data: &[u8], header: &LasHeader, payload: &[u8]) -> Result<Vec<u8>, LasError> {
     let laz = |e: &dyn std::fmt::Display| LasError::Laz(e.to_string());
-    let vlr = check_laz(&mut Cursor::new(data), data.len() as u64, header, payload)?;
+    // `layout` has checked the stream's sizes.
+    let vlr = laz::LazVlr::from_buffer(payload).map_err(|e| laz(&e))?;
     let n = header.point_count as usize;
     let len = header.record_length as usize;
     let mut cursor = Cursor::new(data);

@@ -12,7 +12,7 @@ use std::path::{Path, PathBuf};
 use super::LasCloud;
 use super::error::LasError;
 use super::header::*;
-use super::read::{check_laz, decompress_into, find_laszip_vlr, is_copc};
+use super::read::{decompress_into, layout};
 use super::write::{QuantisationReport, RecordBounds, requantise, shift_tail_offsets};
 
 /// The most bytes before the point records (header and VLRs) a streamed file
@@ -74,55 +74,7 @@ impl LasFileReader {
             .map_err(|e| io("header", e))?;
         let header = LasHeader::parse(&prefix)?;
         prefix.truncate(header.offset_to_point_data as usize);
-        if header.point_count == 0 {
-            return Err(LasError::EmptyCloud);
-        }
-        let payload = find_laszip_vlr(&prefix, &header)?.map(<[u8]>::to_vec);
-        if is_copc(&prefix, &header)? {
-            return Err(LasError::Unsupported(
-                "COPC (cloud-optimized LAZ) is not supported: its octree index would not survive the rewrite; translate it to plain LAZ first".into(),
-            ));
-        }
-        let start = header.offset_to_point_data as u64;
-        let compressed = LasHeader::compressed_bits(&prefix);
-        let tail = match (compressed, &payload) {
-            (false, _) => {
-                let end = start as u128 + header.point_count as u128 * header.record_length as u128;
-                if end > len as u128 {
-                    return Err(LasError::DeclaredSizeExceedsBody {
-                        count: header.point_count,
-                        record_length: header.record_length,
-                        offset: start,
-                        available: len as usize,
-                    });
-                }
-                (end as u64, len)
-            }
-            (true, None) => {
-                return Err(LasError::Laz(
-                    "the point format is marked compressed but there is no laszip VLR".into(),
-                ));
-            }
-            (true, Some(payload)) => {
-                if u16_at(&prefix, 6) & 0b10 != 0 {
-                    return Err(LasError::Unsupported(
-                        "LAZ with internal waveform packets is not supported".into(),
-                    ));
-                }
-                check_laz(&mut file, len, &header, payload)?;
-                if header.version.1 >= 4 && header.evlr_count > 0 {
-                    let s = header.evlr_start;
-                    if s < start || s > len {
-                        return Err(LasError::Header(format!(
-                            "EVLRs start at byte {s}, outside the file's point data and end ({start}–{len})"
-                        )));
-                    }
-                    (s, len)
-                } else {
-                    (len, len)
-                }
-            }
-        };
+        let (payload, tail) = layout(&prefix, &header, &mut file, len)?;
         let shell = LasCloud {
             positions: Vec::new(),
             header,
