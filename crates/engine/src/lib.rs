@@ -3,6 +3,7 @@
 //! (a scene larger than memory is spilled to scratch files, `scene`).
 
 pub mod admission;
+pub mod ensemble;
 pub mod executor;
 pub mod metrics;
 pub mod patching;
@@ -11,6 +12,7 @@ pub mod queue;
 pub mod scene;
 pub mod tiles;
 
+pub use ensemble::RotationEnsemble;
 pub use executor::{BackendKind, ModelDenoiser};
 pub use patching::{DEFAULT_COVERAGE, PatchConfig, PatchPlan};
 pub use pipeline::{

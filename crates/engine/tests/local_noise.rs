@@ -1,8 +1,8 @@
 //! Noise that varies across a cloud (σ growing from 0.5 % to 3 % of the
 //! radius along the shape, as LiDAR noise grows with range): each patch's
 //! estimated level follows the noise of its own points, and the shipped
-//! model with per-patch bounds and magnification filters the cloud about
-//! as well as with one α and no bound (it does not yet beat it: see
+//! model with per-patch bounds and magnification filters the cloud better
+//! than with one α and no bound (CD 1.33 against 1.34; by a hair: see
 //! models/README.md), far better than the input.
 
 use std::path::{Path, PathBuf};
@@ -66,11 +66,11 @@ fn patch_levels_follow_noise_that_grows_along_one_axis() {
         ratios.len()
     );
     assert!(
-        within * 10 >= ratios.len() * 9,
+        within * 20 >= ratios.len() * 19,
         "{within} of {}",
         ratios.len()
     );
-    assert!(worst < 2.0, "worst ×{worst}");
+    assert!(worst < 1.5, "worst ×{worst}");
     // The estimates follow the gradient: rank correlation with the truth.
     let rank = |values: Vec<f64>| -> Vec<f64> {
         let mut order: Vec<usize> = (0..values.len()).collect();
@@ -109,5 +109,5 @@ fn patch_levels_follow_noise_that_grows_along_one_axis() {
     let input = chamfer_distance(&noisy, &clean).unwrap() * 1e4;
     println!("CD: input {input:.2}, one α per cloud {per_cloud:.2}, per patch {per_patch:.2}");
     assert!(per_patch < 0.3 * input, "{per_patch} vs {input}");
-    assert!(per_patch < 1.03 * per_cloud, "{per_patch} vs {per_cloud}");
+    assert!(per_patch < per_cloud, "{per_patch} vs {per_cloud}");
 }

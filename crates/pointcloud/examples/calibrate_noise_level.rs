@@ -3,14 +3,16 @@
 //! (the 1000 nearest points of ⌊1.5·N/1000⌋ farthest-point seeds, as the
 //! engine patches) over the true σ; for a clean cloud the level itself.
 //! With `--raw` (and optionally another `--quantile`) uncalibrated, to
-//! measure the calibration constant.
-//! `cargo run --release --workspace --features wgpu --example calibrate_noise_level -- [--raw] [--quantile Q] MESH...`
+//! measure the calibration constant; `--reach R` and `--calibration C` try
+//! other constants; `--dump-rungs FILE` writes every region's per-rung
+//! levels and reaches as JSON lines.
+//! `cargo run --release --workspace --features wgpu --example calibrate_noise_level -- [--raw] [--quantile Q] [--reach R] [--calibration C] MESH...`
 
 use hybridpf_pointcloud::TriangleMesh;
 use hybridpf_pointcloud::fps::farthest_point_sampling;
 use hybridpf_pointcloud::neighbours::KdIndex;
 use hybridpf_pointcloud::noise::{NoiseKind, add_noise};
-use hybridpf_pointcloud::noise_level::NoiseField;
+use hybridpf_pointcloud::noise_level::{EstimatorSettings, NoiseField};
 use hybridpf_pointcloud::sampling::sample_blue_noise;
 
 fn main() {
@@ -18,6 +20,23 @@ fn main() {
     let mut quantile = None;
     if let Some(at) = args.iter().position(|a| a == "--quantile") {
         quantile = Some(args[at + 1].parse::<f64>().expect("quantile"));
+        args.drain(at..at + 2);
+    }
+    let mut reach = None;
+    if let Some(at) = args.iter().position(|a| a == "--reach") {
+        reach = Some(args[at + 1].parse::<f64>().expect("reach"));
+        args.drain(at..at + 2);
+    }
+    let mut calibration = None;
+    if let Some(at) = args.iter().position(|a| a == "--calibration") {
+        calibration = Some(args[at + 1].parse::<f64>().expect("calibration"));
+        args.drain(at..at + 2);
+    }
+    let mut dump = None;
+    if let Some(at) = args.iter().position(|a| a == "--dump-rungs") {
+        dump = Some(std::io::BufWriter::new(
+            std::fs::File::create(&args[at + 1]).expect("--dump-rungs file"),
+        ));
         args.drain(at..at + 2);
     }
     let raw = args.iter().any(|a| a == "--raw");
@@ -41,21 +60,42 @@ fn main() {
             for sigma in [0.0, 0.005, 0.01, 0.02, 0.03] {
                 let noisy = add_noise(&clean, NoiseKind::Gaussian, sigma, 2);
                 let started = std::time::Instant::now();
-                let field = if raw || quantile.is_some() {
-                    NoiseField::estimate_calibrated(
-                        &noisy,
-                        quantile.unwrap_or(hybridpf_pointcloud::noise_level::QUANTILE),
-                        1.0,
-                    )
-                } else {
-                    NoiseField::estimate(&noisy)
-                }
-                .unwrap();
+                let defaults = EstimatorSettings::default();
+                let settings = EstimatorSettings {
+                    quantile: quantile.unwrap_or(defaults.quantile),
+                    calibration: if raw || quantile.is_some() {
+                        1.0
+                    } else {
+                        calibration.unwrap_or(defaults.calibration)
+                    },
+                    reach: reach.unwrap_or(defaults.reach),
+                };
+                let field = NoiseField::estimate_with(&noisy, settings).unwrap();
                 let mut levels: Vec<f64> = patches
                     .iter()
                     .map(|p| field.level_of(p.iter().copied()))
                     .collect();
                 let seconds = started.elapsed().as_secs_f64();
+                if let Some(out) = dump.as_mut() {
+                    use std::io::Write;
+                    // One line per region: the cloud (-1), then each patch.
+                    let line = |region: i64, rungs: Vec<(f64, f64)>| {
+                        let r: Vec<String> = rungs
+                            .iter()
+                            .map(|(l, d)| format!("[{l:e},{d:e}]"))
+                            .collect();
+                        format!(
+                            "{{\"mesh\":\"{name}\",\"points\":{points},\"sigma\":{sigma},\"region\":{region},\"rungs\":[{}]}}\n",
+                            r.join(",")
+                        )
+                    };
+                    out.write_all(line(-1, field.rungs_of(None)).as_bytes())
+                        .unwrap();
+                    for (p, members) in patches.iter().enumerate() {
+                        out.write_all(line(p as i64, field.rungs_of(Some(members))).as_bytes())
+                            .unwrap();
+                    }
+                }
                 levels.sort_by(f64::total_cmp);
                 // Clean clouds: the level itself (as a % of the radius), else the ratio.
                 let show = |v: f64| {

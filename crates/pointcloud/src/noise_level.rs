@@ -26,9 +26,15 @@
 //! doubles the reach per rung at constant cost. A region (a patch's samples,
 //! or the whole cloud) takes the lowest rung whose median reach spans
 //! `REACH` estimated σ, and the lower quartile of its samples' values there
-//! (neighbourhoods that still straddle structure only ever add residual). A
-//! calibration constant measured on noisy samples of training meshes maps
-//! the result to σ (the `calibrate_noise_level` example).
+//! (neighbourhoods that still straddle structure only ever add residual).
+//! A neighbourhood that reaches only a few σ cuts the noise's tails off and
+//! reads low; that loss depends only on how many σ it reaches, so it is
+//! undone by a correction measured as a function of reach / level
+//! (`TRUNCATION`). With it the neighbourhoods need to reach 3.5 σ instead
+//! of 6 (they then take in half as much structure: flanges, teeth, the far
+//! side of a tube). A calibration constant measured on noisy samples of
+//! training meshes maps the result to σ (the `calibrate_noise_level`
+//! example).
 
 use crate::cloud::UnitSphere;
 use crate::mesh::{cross, dot};
@@ -49,7 +55,24 @@ const MAX_STRIDE: usize = 12;
 /// A region with fewer samples than this takes the level of the whole cloud.
 pub const MIN_REGION_SAMPLES: usize = 12;
 /// Neighbourhoods reach this many estimated σ.
-const REACH: f64 = 6.0;
+pub const REACH: f64 = 3.5;
+/// σ / level over the plateau's, against reach / level, for neighbourhoods
+/// too narrow to hold the whole noise: the median over the rungs of noisy
+/// (0.5–3 %) 10K and 50K samples of nine smooth *training* meshes (sphere966,
+/// ellipsoid, geosphere, blobby, pig, head, mushroom, lion, oblong), where
+/// structure adds nothing; linear between, flat outside.
+const TRUNCATION: [(f64, f64); 10] = [
+    (3.0, 2.0),
+    (3.5, 1.67),
+    (4.0, 1.355),
+    (4.5, 1.23),
+    (5.0, 1.19),
+    (5.5, 1.115),
+    (6.0, 1.09),
+    (7.0, 1.055),
+    (8.0, 1.03),
+    (10.0, 1.0),
+];
 /// Share of a neighbourhood kept by the trimmed fit: half, so that of two
 /// equal sheets one can be kept whole.
 const KEEP: f64 = 0.5;
@@ -57,8 +80,9 @@ const KEEP: f64 = 0.5;
 const STEPS: usize = 5;
 /// E[z² | z among the central half of N(0, 1)]: 1 − 2·z₀φ(z₀)/0.5, z₀ = Φ⁻¹(0.75).
 const TRIMMED_VARIANCE: f64 = 0.1426;
-/// Calibration: σ ≈ CALIBRATION · (the region's residual level).
-const CALIBRATION: f64 = 1.32;
+/// Calibration: σ ≈ CALIBRATION · (the region's residual level, corrected
+/// for truncation), the median over 29 training meshes' noisy samples.
+const CALIBRATION: f64 = 1.27;
 /// Which quantile of the samples' residual levels a region takes.
 pub const QUANTILE: f64 = 0.25;
 
@@ -79,24 +103,39 @@ pub struct NoiseField {
     fits: Vec<Vec<Fit>>,
     rungs: usize,
     cloud: f64,
-    calibration: f64,
-    quantile: f64,
+    settings: EstimatorSettings,
+}
+
+/// The estimator's tunable constants (the shipped ones are the default).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EstimatorSettings {
+    /// Which quantile of its samples' levels a region takes.
+    pub quantile: f64,
+    /// σ ≈ calibration · (the region's residual level).
+    pub calibration: f64,
+    /// A region's neighbourhoods must reach this many estimated σ.
+    pub reach: f64,
+}
+
+impl Default for EstimatorSettings {
+    fn default() -> Self {
+        Self {
+            quantile: QUANTILE,
+            calibration: CALIBRATION,
+            reach: REACH,
+        }
+    }
 }
 
 impl NoiseField {
     /// Fits every sample; `None` for clouds too small to fit
     /// (`MIN_RUNG_POINTS` points or fewer).
     pub fn estimate(points: &[[f64; 3]]) -> Option<Self> {
-        Self::estimate_calibrated(points, QUANTILE, CALIBRATION)
+        Self::estimate_with(points, EstimatorSettings::default())
     }
 
-    /// The estimator with the quantile and the calibration given (for
-    /// calibrating them).
-    pub fn estimate_calibrated(
-        points: &[[f64; 3]],
-        quantile: f64,
-        calibration: f64,
-    ) -> Option<Self> {
+    /// The estimator with other constants (for calibrating them).
+    pub fn estimate_with(points: &[[f64; 3]], settings: EstimatorSettings) -> Option<Self> {
         let n = points.len();
         if n <= MIN_RUNG_POINTS {
             return None;
@@ -145,8 +184,7 @@ impl NoiseField {
             rungs: rung_points.len(),
             fits,
             cloud: 0.0,
-            calibration,
-            quantile,
+            settings,
         };
         let all: Vec<usize> = (0..field.fits.len()).collect();
         field.cloud = field.level_of_samples(&all);
@@ -173,10 +211,44 @@ impl NoiseField {
         self.level_of_samples(&samples)
     }
 
+    /// Per rung, the uncalibrated level (the region's quantile) and the
+    /// median reach of the region made of `members`, or of the whole cloud
+    /// (`None`): what a region's level is chosen from, for calibrating
+    /// the choice.
+    pub fn rungs_of(&self, members: Option<&[usize]>) -> Vec<(f64, f64)> {
+        let samples: Vec<usize> = match members {
+            None => (0..self.fits.len()).collect(),
+            Some(m) => m
+                .iter()
+                .filter(|&&i| i < self.points && i % self.stride == 0)
+                .map(|&i| i / self.stride)
+                .collect(),
+        };
+        if samples.is_empty() {
+            return Vec::new();
+        }
+        (0..self.rungs)
+            .map(|rung| {
+                let mut levels: Vec<f64> = samples
+                    .iter()
+                    .map(|&s| self.fits[s][rung].level as f64)
+                    .collect();
+                let mut reaches: Vec<f64> = samples
+                    .iter()
+                    .map(|&s| self.fits[s][rung].reach as f64)
+                    .collect();
+                (
+                    quantile_of(&mut levels, self.settings.quantile),
+                    median(&mut reaches),
+                )
+            })
+            .collect()
+    }
+
     fn level_of_samples(&self, samples: &[usize]) -> f64 {
         let mut levels = Vec::with_capacity(samples.len());
         let mut reaches = Vec::with_capacity(samples.len());
-        // (reach / REACH·level, level) of the rung that came closest.
+        // (reach / REACH·level, corrected level) of the rung that came closest.
         let mut closest = (f64::NEG_INFINITY, 0.0);
         for rung in 0..self.rungs {
             levels.clear();
@@ -186,24 +258,45 @@ impl NoiseField {
                 levels.push(fit.level as f64);
                 reaches.push(fit.reach as f64);
             }
-            let raw = quantile_of(&mut levels, self.quantile);
+            let raw = quantile_of(&mut levels, self.settings.quantile);
             // Sized from the uncalibrated value, so the calibration does not
             // feed back into how much structure the neighbourhoods take in.
-            let spans = median(&mut reaches) / (REACH * raw);
+            let reach = median(&mut reaches);
+            let spans = reach / (self.settings.reach * raw);
+            let corrected = raw * truncation(reach / raw);
             if spans >= 1.0 {
-                closest = (spans, raw);
+                closest = (spans, corrected);
                 break;
             }
             // No rung spans enough: wider ones took in structure (gear
             // teeth, both sides of a thin part) faster than they reached
             // further; the one that came closest reads least of it.
             if spans > closest.0 {
-                closest = (spans, raw);
+                closest = (spans, corrected);
             }
         }
-        let sigma = self.calibration * closest.1;
+        let sigma = self.settings.calibration * closest.1;
         if sigma.is_finite() { sigma } else { 0.0 }
     }
+}
+
+/// The truncation correction at `reach_levels` = reach / level (NaN for a
+/// level of 0 gives the flat end: nothing to correct).
+fn truncation(reach_levels: f64) -> f64 {
+    let (first, last) = (TRUNCATION[0], TRUNCATION[TRUNCATION.len() - 1]);
+    if !(reach_levels > first.0) {
+        return if reach_levels.is_nan() {
+            last.1
+        } else {
+            first.1
+        };
+    }
+    if reach_levels >= last.0 {
+        return last.1;
+    }
+    let at = TRUNCATION.partition_point(|&(t, _)| t <= reach_levels);
+    let ((a, fa), (b, fb)) = (TRUNCATION[at - 1], TRUNCATION[at]);
+    fa + (fb - fa) * (reach_levels - a) / (b - a)
 }
 
 /// The estimated per-axis noise standard deviation of the whole cloud as a
@@ -419,6 +512,27 @@ fn smallest_eigenvalue(m: &[[f64; 3]; 3]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_truncation_correction_is_continuous_and_flat_outside_its_table() {
+        assert_eq!(truncation(1.0), 2.0);
+        assert_eq!(truncation(3.0), 2.0);
+        assert_eq!(truncation(10.0), 1.0);
+        assert_eq!(truncation(f64::INFINITY), 1.0);
+        assert_eq!(truncation(f64::NAN), 1.0);
+        assert!((truncation(3.75) - (1.67 + 1.355) / 2.0).abs() < 1e-12);
+        // Falling as neighbourhoods reach further, with no jump at a knot.
+        let mut last = truncation(2.5);
+        for i in 0..=1000 {
+            let t = 2.5 + i as f64 * 0.01;
+            let g = truncation(t);
+            assert!(
+                g <= last + 1e-12 && last - g < 0.02,
+                "{t}: {g} after {last}"
+            );
+            last = g;
+        }
+    }
 
     #[test]
     fn eigenvalue_of_a_diagonal_and_a_rotated_matrix() {

@@ -60,14 +60,14 @@ fn clean_clouds_read_almost_no_noise() {
     }
 }
 
-/// Within 25 % of the truth from 0.5 % to 3 % on seven of the thirteen
-/// shapes; the other six are the known limits, bounded here so that they
-/// cannot get worse unseen: neighbourhoods wide enough for 3 % noise take
-/// in the flanges and teeth of small parts (spool, pinion, cactus read up
-/// to 2.2× high there); the thin bones read up to 2.3× high at every level;
-/// the structure of the blade and the pinion adds to 0.5 % noise (1.3–1.5×).
-/// Reading high only loosens the displacement bound; the worst low reading
-/// is 0.84× (blade, 3 %).
+/// Within 25 % of the truth from 0.5 % to 3 % on ten of the thirteen
+/// shapes; the other three are the known limits, bounded here so that they
+/// cannot get worse unseen: at 0.5–1 % on 10K points even the narrowest
+/// neighbourhoods take in the structure of the blade, the pinion's teeth and
+/// the thin, sparsely sampled bones (1.3–1.5× high). Neighbourhoods reach
+/// 3.5 σ with a truncation correction, not 6 σ, so the flanges and teeth of
+/// small parts no longer read as 3 % noise (they read up to 2.2× before);
+/// the lowest reading is 0.91× (blade, 10K, 2 %).
 #[test]
 fn estimates_follow_known_noise_from_half_to_three_percent() {
     let mut worst_good: f64 = 0.0;
@@ -76,11 +76,11 @@ fn estimates_follow_known_noise_from_half_to_three_percent() {
         let ratio = est / sigma;
         low = low.min(ratio);
         high = high.max(ratio);
-        if !["blade", "bones", "cactus", "pinion", "spool", "part"].contains(&name) {
+        if !["blade", "bones", "pinion"].contains(&name) {
             worst_good = worst_good.max((ratio - 1.0).abs());
         }
     }
-    println!("worst relative error on the seven: {worst_good:.3}; all: ×{low:.2} to ×{high:.2}");
+    println!("worst relative error on the ten: {worst_good:.3}; all: ×{low:.2} to ×{high:.2}");
     assert!(worst_good < 0.25, "{worst_good}");
-    assert!(low > 0.8 && high < 2.4, "×{low} to ×{high}");
+    assert!(low > 0.85 && high < 1.6, "×{low} to ×{high}");
 }

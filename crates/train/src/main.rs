@@ -102,6 +102,10 @@ pub struct ValidationArgs {
     /// the paper's table during training, whose runs carry no schedule).
     #[arg(long = "val-iterations")]
     pub val_iterations: Option<usize>,
+    /// Orientations of the test-time rotation ensemble (1: none; the
+    /// model's schedule's for `validate`).
+    #[arg(long = "val-ensemble")]
+    pub val_ensemble: Option<usize>,
 }
 
 impl ValidationArgs {
@@ -122,6 +126,7 @@ impl ValidationArgs {
             graded: None,
             dump: None,
             velocity_reference: false,
+            ensemble: self.val_ensemble.unwrap_or(1),
         }
     }
 }
@@ -191,6 +196,10 @@ struct ValidateArgs {
     /// (whose record must still be given; only its schedule is unused).
     #[arg(long)]
     reference_vm: Option<PathBuf>,
+    /// The coverage the VelocityModule reference is patched at (its test
+    /// script's seed_k is 6).
+    #[arg(long, default_value_t = 6.0)]
+    reference_coverage: f64,
     /// Also print a row per mesh and cell, and the cells made worse than their input.
     #[arg(long)]
     per_shape: bool,
@@ -235,6 +244,12 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
     plan.schedule = meta.schedule.clone();
     plan.per_cloud = args.per_cloud;
     plan.velocity_reference = args.reference_vm.is_some();
+    if plan.velocity_reference {
+        plan.patch = PatchConfig {
+            coverage: args.reference_coverage,
+            ..PatchConfig::reference()
+        };
+    }
     plan.dump = args.dump.clone();
     plan.graded = match args.graded.as_deref() {
         None => None,

@@ -8,7 +8,8 @@ use std::time::Instant;
 use burn::prelude::*;
 use hybridpf_engine::executor::{patch_tensor, tensor_values, values_to_patches};
 use hybridpf_engine::{
-    DenoiseError, ModelDenoiser, PatchConfig, PatchDenoiser, StepRule, filter_positions,
+    DenoiseError, ModelDenoiser, PatchConfig, PatchDenoiser, RotationEnsemble, StepRule,
+    filter_positions,
 };
 use hybridpf_model::inference::integrate_velocity;
 use hybridpf_model::{HybridPf, PatchStep, ScheduleTable, StepSchedule};
@@ -63,9 +64,12 @@ pub struct ValidationPlan {
     /// references in `tools/classical`).
     pub dump: Option<std::path::PathBuf>,
     /// Run the model's LongModule alone as StraightPCF's VelocityModule test
-    /// runs it (its patching: seed_k = 6; 4 Euler steps of ¼; one pass)
-    /// instead of the model: the published learned reference.
+    /// runs it (4 Euler steps of ¼; one pass; its patching, seed_k = 6, is
+    /// the caller's `patch`) instead of the model: the published learned
+    /// reference.
     pub velocity_reference: bool,
+    /// Orientations of the test-time rotation ensemble (1: none).
+    pub ensemble: usize,
 }
 
 /// The LongModule alone as StraightPCF's VelocityModule: 4 Euler steps of
@@ -125,13 +129,12 @@ pub fn validate(
             device: device.clone(),
         })
     } else {
-        Box::new(ModelDenoiser::new(model.clone(), device.clone()))
+        Box::new(RotationEnsemble::new(
+            ModelDenoiser::new(model.clone(), device.clone()),
+            plan.ensemble,
+        ))
     };
-    let patch = if plan.velocity_reference {
-        PatchConfig::reference()
-    } else {
-        plan.patch
-    };
+    let patch = plan.patch;
     let mut results = Vec::new();
     for file in meshes {
         let mesh = load_mesh(file)?;
