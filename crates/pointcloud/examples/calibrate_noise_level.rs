@@ -15,30 +15,26 @@ use hybridpf_pointcloud::noise::{NoiseKind, add_noise};
 use hybridpf_pointcloud::noise_level::{EstimatorSettings, NoiseField};
 use hybridpf_pointcloud::sampling::sample_blue_noise;
 
+/// Removes `--name VALUE` from `args` and returns the value.
+fn take_flag(args: &mut Vec<String>, name: &str) -> Option<String> {
+    let at = args.iter().position(|a| a == name)?;
+    let value = args
+        .get(at + 1)
+        .cloned()
+        .unwrap_or_else(|| panic!("{name} takes a value"));
+    args.drain(at..at + 2);
+    Some(value)
+}
+
 fn main() {
     let mut args: Vec<String> = std::env::args().skip(1).collect();
-    let mut quantile = None;
-    if let Some(at) = args.iter().position(|a| a == "--quantile") {
-        quantile = Some(args[at + 1].parse::<f64>().expect("quantile"));
-        args.drain(at..at + 2);
-    }
-    let mut reach = None;
-    if let Some(at) = args.iter().position(|a| a == "--reach") {
-        reach = Some(args[at + 1].parse::<f64>().expect("reach"));
-        args.drain(at..at + 2);
-    }
-    let mut calibration = None;
-    if let Some(at) = args.iter().position(|a| a == "--calibration") {
-        calibration = Some(args[at + 1].parse::<f64>().expect("calibration"));
-        args.drain(at..at + 2);
-    }
-    let mut dump = None;
-    if let Some(at) = args.iter().position(|a| a == "--dump-rungs") {
-        dump = Some(std::io::BufWriter::new(
-            std::fs::File::create(&args[at + 1]).expect("--dump-rungs file"),
-        ));
-        args.drain(at..at + 2);
-    }
+    let number = |v: String| v.parse::<f64>().expect("a number");
+    let quantile = take_flag(&mut args, "--quantile").map(number);
+    let reach = take_flag(&mut args, "--reach").map(number);
+    let calibration = take_flag(&mut args, "--calibration").map(number);
+    let mut dump = take_flag(&mut args, "--dump-rungs").map(|path| {
+        std::io::BufWriter::new(std::fs::File::create(path).expect("--dump-rungs file"))
+    });
     let raw = args.iter().any(|a| a == "--raw");
     args.retain(|a| a != "--raw");
     println!("mesh points sigma cloud patch_min patch_median patch_max seconds");
