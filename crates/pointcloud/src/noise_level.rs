@@ -55,7 +55,7 @@ const MAX_STRIDE: usize = 12;
 /// A region with fewer samples than this takes the level of the whole cloud.
 pub const MIN_REGION_SAMPLES: usize = 12;
 /// Neighbourhoods reach this many estimated σ.
-pub const REACH: f64 = 3.5;
+const REACH: f64 = 3.5;
 /// σ / level over the plateau's, against reach / level, for neighbourhoods
 /// too narrow to hold the whole noise: the median over the rungs of noisy
 /// (0.5–3 %) 10K and 50K samples of nine smooth *training* meshes (sphere966,
@@ -200,11 +200,7 @@ impl NoiseField {
     /// of the whole cloud if the region holds fewer than
     /// `MIN_REGION_SAMPLES` samples.
     pub fn level_of(&self, members: impl IntoIterator<Item = usize>) -> f64 {
-        let samples: Vec<usize> = members
-            .into_iter()
-            .filter(|&i| i < self.points && i % self.stride == 0)
-            .map(|i| i / self.stride)
-            .collect();
+        let samples = self.samples_of(members);
         if samples.len() < MIN_REGION_SAMPLES {
             return self.cloud;
         }
@@ -216,52 +212,46 @@ impl NoiseField {
     /// (`None`): what a region's level is chosen from, for calibrating
     /// the choice.
     pub fn rungs_of(&self, members: Option<&[usize]>) -> Vec<(f64, f64)> {
-        let samples: Vec<usize> = match members {
+        let samples = match members {
             None => (0..self.fits.len()).collect(),
-            Some(m) => m
-                .iter()
-                .filter(|&&i| i < self.points && i % self.stride == 0)
-                .map(|&i| i / self.stride)
-                .collect(),
+            Some(m) => self.samples_of(m.iter().copied()),
         };
         if samples.is_empty() {
             return Vec::new();
         }
         (0..self.rungs)
-            .map(|rung| {
-                let mut levels: Vec<f64> = samples
-                    .iter()
-                    .map(|&s| self.fits[s][rung].level as f64)
-                    .collect();
-                let mut reaches: Vec<f64> = samples
-                    .iter()
-                    .map(|&s| self.fits[s][rung].reach as f64)
-                    .collect();
-                (
-                    quantile_of(&mut levels, self.settings.quantile),
-                    median(&mut reaches),
-                )
-            })
+            .map(|rung| self.rung_of(&samples, rung))
             .collect()
     }
 
+    /// The samples among `members` (point indices).
+    fn samples_of(&self, members: impl IntoIterator<Item = usize>) -> Vec<usize> {
+        members
+            .into_iter()
+            .filter(|&i| i < self.points && i % self.stride == 0)
+            .map(|i| i / self.stride)
+            .collect()
+    }
+
+    /// The uncalibrated level (the quantile) and the median reach of
+    /// `samples` on one rung.
+    fn rung_of(&self, samples: &[usize], rung: usize) -> (f64, f64) {
+        let fits = samples.iter().map(|&s| self.fits[s][rung]);
+        let mut levels: Vec<f64> = fits.clone().map(|f| f.level as f64).collect();
+        let mut reaches: Vec<f64> = fits.map(|f| f.reach as f64).collect();
+        (
+            quantile_of(&mut levels, self.settings.quantile),
+            median(&mut reaches),
+        )
+    }
+
     fn level_of_samples(&self, samples: &[usize]) -> f64 {
-        let mut levels = Vec::with_capacity(samples.len());
-        let mut reaches = Vec::with_capacity(samples.len());
         // (reach / REACH·level, corrected level) of the rung that came closest.
         let mut closest = (f64::NEG_INFINITY, 0.0);
         for rung in 0..self.rungs {
-            levels.clear();
-            reaches.clear();
-            for &s in samples {
-                let fit = self.fits[s][rung];
-                levels.push(fit.level as f64);
-                reaches.push(fit.reach as f64);
-            }
-            let raw = quantile_of(&mut levels, self.settings.quantile);
+            let (raw, reach) = self.rung_of(samples, rung);
             // Sized from the uncalibrated value, so the calibration does not
             // feed back into how much structure the neighbourhoods take in.
-            let reach = median(&mut reaches);
             let spans = reach / (self.settings.reach * raw);
             let corrected = raw * truncation(reach / raw);
             if spans >= 1.0 {

@@ -102,10 +102,9 @@ pub struct ValidationArgs {
     /// the paper's table during training, whose runs carry no schedule).
     #[arg(long = "val-iterations")]
     pub val_iterations: Option<usize>,
-    /// Orientations of the test-time rotation ensemble (1: none; the
-    /// model's schedule's for `validate`).
-    #[arg(long = "val-ensemble")]
-    pub val_ensemble: Option<usize>,
+    /// Orientations of the test-time rotation ensemble (1: none).
+    #[arg(long = "val-ensemble", default_value_t = 1)]
+    pub val_ensemble: usize,
 }
 
 impl ValidationArgs {
@@ -126,7 +125,7 @@ impl ValidationArgs {
             graded: None,
             dump: None,
             velocity_reference: false,
-            ensemble: self.val_ensemble.unwrap_or(1),
+            ensemble: self.val_ensemble,
         }
     }
 }

@@ -134,7 +134,6 @@ pub fn validate(
             plan.ensemble,
         ))
     };
-    let patch = plan.patch;
     let mut results = Vec::new();
     for file in meshes {
         let mesh = load_mesh(file)?;
@@ -189,7 +188,7 @@ pub fn validate(
                 };
                 let (filtered, planned) = filter_positions(
                     &noisy,
-                    &patch,
+                    &plan.patch,
                     denoiser.as_mut(),
                     &rule,
                     plan.batch,
