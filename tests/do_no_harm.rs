@@ -44,6 +44,11 @@ fn eval(cloud: &Path, clean: &Path, mesh: &Path) -> (f64, f64) {
 
 /// Noisy (level > 0) or clean input and filtered output, (CD, P2M) each.
 fn filter_case(dir: &Path, name: &str, level: f64) -> ((f64, f64), (f64, f64)) {
+    filter_noise(dir, name, "gaussian", level)
+}
+
+/// [`filter_case`] with noise of `kind`.
+fn filter_noise(dir: &Path, name: &str, kind: &str, level: f64) -> ((f64, f64), (f64, f64)) {
     let m = mesh(name);
     let clean = dir.join(format!("{name}.clean.ply"));
     if !clean.exists() {
@@ -53,16 +58,16 @@ fn filter_case(dir: &Path, name: &str, level: f64) -> ((f64, f64), (f64, f64)) {
             .arg(&clean)
             .args(["--points", "10000", "--seed", "1"]));
     }
-    let input = dir.join(format!("{name}.{level}.ply"));
+    let input = dir.join(format!("{name}.{kind}.{level}.ply"));
     run(bin().arg("noise").arg(&clean).arg(&input).args([
         "--kind",
-        "gaussian",
+        kind,
         "--level",
         &level.to_string(),
         "--seed",
         "2",
     ]));
-    let out = dir.join(format!("{name}.{level}.out.ply"));
+    let out = dir.join(format!("{name}.{kind}.{level}.out.ply"));
     run(bin().arg("filter").arg(&input).arg(&out));
     (eval(&input, &clean, &m), eval(&out, &clean, &m))
 }
@@ -106,4 +111,31 @@ fn thin_walls_between_holes_are_not_harmed() {
 #[test]
 fn thin_blades_are_not_harmed() {
     check_shape("blade", &[0.0, 0.005, 0.01, 0.02]);
+}
+
+/// Quiet clouds, between clean and about 0.3 % noise (where real scans
+/// read): the network's own error is as large as the noise there, and these
+/// came back worse (oblong at 0.25 %: CD 0.38 → 0.57; pinion under uniform
+/// noise in a ball of 0.5 %, a 0.22 % cloud: 0.30 → 0.61) until quiet
+/// patches kept only part of their move (`quiet_gain` in models/default.json).
+#[test]
+fn quiet_clouds_are_not_harmed() {
+    let dir = tempfile::tempdir().unwrap();
+    for (name, kind, level) in [
+        ("oblong", "gaussian", 0.0025),
+        ("b9_mesh", "gaussian", 0.0025),
+        ("pinion", "uniform", 0.005),
+        ("spool", "uniform", 0.005),
+    ] {
+        let (input, output) = filter_noise(dir.path(), name, kind, level);
+        println!("{name} {kind} {level}: input {input:?} → output {output:?}");
+        assert!(
+            output.0 < input.0 && output.1 < input.1,
+            "{name}, {kind} {level}: CD {:.3} → {:.3}, P2M {:.3} → {:.3}",
+            input.0,
+            output.0,
+            input.1,
+            output.1
+        );
+    }
 }

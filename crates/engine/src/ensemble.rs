@@ -184,6 +184,7 @@ mod tests {
             max_displacement: f32::INFINITY,
             scale: 1.0,
             velocity_steps: 0,
+            gain: 1.0,
         }
     }
 

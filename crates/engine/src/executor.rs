@@ -190,6 +190,7 @@ mod tests {
                     4 => 1,
                     _ => 0,
                 },
+                gain: if p == 0 { 0.5 } else { 1.0 },
             })
             .collect();
         let batched = denoiser.denoise(&patches, 2, &steps).unwrap();

@@ -47,7 +47,8 @@ pub enum StepRule {
     Fixed(StepSchedule),
     /// `alpha=auto`: each patch's noise level is estimated from its own
     /// points; its points move at most the table's bound in multiples of
-    /// that level, and it is magnified by the table's `noise_scale` for it;
+    /// that level, it is magnified by the table's `noise_scale` for it, and
+    /// keeps the table's `quiet_gain` of its move at it;
     /// α comes from the model's table (`None`: the paper's) at the whole
     /// cloud's level; `iterations` overrides the table's count.
     Auto {
@@ -175,6 +176,10 @@ pub fn plan_steps(points: &[[f64; 3]], plan: &PatchPlan, rule: &StepRule) -> Pla
                             .as_ref()
                             .and_then(|t| t.noise_scale)
                             .map_or(1.0, |n| n.factor(level) as f32),
+                        gain: table
+                            .as_ref()
+                            .and_then(|t| t.quiet_gain)
+                            .map_or(1.0, |q| q.gain(level, points.len()) as f32),
                     },
                 })
                 .collect();
@@ -328,7 +333,13 @@ mod tests {
 
     #[test]
     fn auto_steps_bound_each_patch_by_its_level_and_leave_tiny_clouds_unbounded() {
-        let table = hybridpf_model::inference::PAPER_SCHEDULE.clone();
+        let mut table = hybridpf_model::inference::PAPER_SCHEDULE.clone();
+        let quiet = hybridpf_model::QuietGain {
+            level: 0.003,
+            points: 10_000,
+            power: 3.0,
+        };
+        table.quiet_gain = Some(quiet);
         let rule = StepRule::Auto {
             table: Some(table.clone()),
             iterations: None,
@@ -358,6 +369,8 @@ mod tests {
         let bound = table.bound_sigmas.unwrap();
         for (step, level) in planned.steps.iter().zip(&planned.levels) {
             assert!((step.max_displacement as f64 - bound * level).abs() < 1e-6);
+            // Each patch keeps the share of its move its own level earns.
+            assert!((step.gain as f64 - quiet.gain(*level, pts.len())).abs() < 1e-6);
         }
         let (lo, hi) = planned.level_range();
         assert!(hi > 3.0 * lo, "{lo} {hi}");

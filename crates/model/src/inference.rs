@@ -47,6 +47,7 @@ pub static PAPER_SCHEDULE: LazyLock<ScheduleTable> = LazyLock::new(|| ScheduleTa
     bound_sigmas: default_bound_sigmas(),
     noise_scale: None,
     low_noise: None,
+    quiet_gain: None,
     alpha: vec![
         AlphaRow {
             points: 10_000,
@@ -93,6 +94,35 @@ pub struct LowNoiseSteps {
     pub iterations: usize,
 }
 
+/// How much of the network's move a patch keeps at its estimated noise
+/// level σ̂: g = σ̂ᵖ / (σ̂ᵖ + εᵖ), p = `power`, ε = `level` on clouds of
+/// `points` points and shrinking with the point spacing (as 1/√N) on others:
+/// the network's error is a share of the spacing it sees. The network's
+/// own error (its drift along the surface, its overshoot) does not shrink
+/// with the noise, so on a quiet patch it is as large as the noise it takes
+/// off; like a Wiener filter weighing a signal by its signal-to-noise ratio,
+/// the move is kept in full where the noise dominates (g → 1) and blended
+/// back towards the input where it does not (g = ½ at σ̂ = ε).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct QuietGain {
+    pub level: f64,
+    pub points: usize,
+    pub power: f64,
+}
+
+impl QuietGain {
+    /// The share of the move kept by a patch at estimated level `sigma` of
+    /// a cloud of `points` points.
+    pub fn gain(&self, sigma: f64, points: usize) -> f64 {
+        if sigma <= 0.0 {
+            return 0.0;
+        }
+        let level = self.level * (self.points as f64 / points.max(1) as f64).sqrt();
+        let r = (sigma / level).powf(self.power);
+        if r.is_finite() { r / (1.0 + r) } else { 1.0 }
+    }
+}
+
 /// The displacement bound of tables that name none, in estimated σ.
 pub const DEFAULT_BOUND_SIGMAS: f64 = 3.0;
 
@@ -128,6 +158,10 @@ pub struct ScheduleTable {
     /// Other steps for quiet clouds (`None`: the same steps at every level).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub low_noise: Option<LowNoiseSteps>,
+    /// Shrink the moves of quiet patches towards their input (`None`: every
+    /// patch moves as the network steps it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quiet_gain: Option<QuietGain>,
     /// One row per tuned cloud size, `points` ascending. α is interpolated
     /// in log N between neighbouring rows (as the paper scales its 3 % step
     /// between 10K and 50K) and held beyond the first and last.
@@ -211,6 +245,15 @@ impl ScheduleTable {
         {
             return Err("the displacement bound must be a positive number of σ".into());
         }
+        if self.quiet_gain.is_some_and(|q| {
+            !(q.level.is_finite()
+                && q.level > 0.0
+                && q.points > 0
+                && q.power.is_finite()
+                && q.power > 0.0)
+        }) {
+            return Err("quiet_gain needs a level > 0 at points > 0 and a power > 0".into());
+        }
         if let Some(l) = self.low_noise {
             if !(l.below.is_finite() && l.below > 0.0) {
                 return Err("low_noise needs a level below which it applies".into());
@@ -279,6 +322,9 @@ pub struct PatchStep {
     pub scale: f32,
     /// Velocity steps before the score steps ([`LowNoiseSteps`]).
     pub velocity_steps: u32,
+    /// The share of its move each point keeps after the last step
+    /// ([`QuietGain`]); 1: all of it.
+    pub gain: f32,
 }
 
 impl PatchStep {
@@ -289,6 +335,7 @@ impl PatchStep {
             max_displacement: f32::INFINITY,
             scale: 1.0,
             velocity_steps: 0,
+            gain: 1.0,
         }
     }
 }
@@ -373,6 +420,10 @@ pub fn denoise_patches(
         let score = model.score(x.clone());
         x = limit(x + score * alpha.clone());
     }
+    if steps.iter().any(|s| s.gain != 1.0) {
+        let gain = column(steps.iter().map(|s| s.gain).collect());
+        x = start.clone() + (x - start) * gain;
+    }
     if scaled { x / scale } else { x }
 }
 
@@ -442,6 +493,7 @@ mod tests {
             bound_sigmas: Some(3.0),
             noise_scale: None,
             low_noise: None,
+            quiet_gain: None,
             alpha: vec![
                 row(10_000, &[(0.01, 0.6), (0.02, 0.8), (0.03, 1.6)]),
                 row(50_000, &[(0.01, 0.6), (0.03, 2.0)]),
@@ -477,6 +529,7 @@ mod tests {
                 bound_sigmas: None,
                 noise_scale: None,
                 low_noise: None,
+                quiet_gain: None,
                 alpha: vec![good.clone()],
             },
             ScheduleTable {
@@ -484,6 +537,7 @@ mod tests {
                 bound_sigmas: None,
                 noise_scale: None,
                 low_noise: None,
+                quiet_gain: None,
                 alpha: vec![],
             },
             ScheduleTable {
@@ -491,6 +545,7 @@ mod tests {
                 bound_sigmas: None,
                 noise_scale: None,
                 low_noise: None,
+                quiet_gain: None,
                 alpha: vec![good.clone()],
             },
             ScheduleTable {
@@ -498,6 +553,7 @@ mod tests {
                 bound_sigmas: None,
                 noise_scale: None,
                 low_noise: None,
+                quiet_gain: None,
                 alpha: vec![row(0, &[(0.01, 1.0)]), good.clone()],
             },
             ScheduleTable {
@@ -505,6 +561,7 @@ mod tests {
                 bound_sigmas: None,
                 noise_scale: None,
                 low_noise: None,
+                quiet_gain: None,
                 alpha: vec![row(10_000, &[])],
             },
             ScheduleTable {
@@ -512,6 +569,7 @@ mod tests {
                 bound_sigmas: None,
                 noise_scale: None,
                 low_noise: None,
+                quiet_gain: None,
                 alpha: vec![good.clone(), good.clone()],
             },
             ScheduleTable {
@@ -519,6 +577,7 @@ mod tests {
                 bound_sigmas: None,
                 noise_scale: None,
                 low_noise: None,
+                quiet_gain: None,
                 alpha: vec![row(10_000, &[(0.02, 1.0), (0.01, 1.0)])],
             },
             ScheduleTable {
@@ -526,6 +585,7 @@ mod tests {
                 bound_sigmas: None,
                 noise_scale: None,
                 low_noise: None,
+                quiet_gain: None,
                 alpha: vec![row(10_000, &[(0.01, -1.0)])],
             },
             ScheduleTable {
@@ -533,6 +593,7 @@ mod tests {
                 bound_sigmas: None,
                 noise_scale: None,
                 low_noise: None,
+                quiet_gain: None,
                 alpha: vec![row(10_000, &[(f64::NAN, 1.0)])],
             },
             ScheduleTable {
@@ -544,6 +605,7 @@ mod tests {
                     max: 1.0,
                 }),
                 low_noise: None,
+                quiet_gain: None,
                 alpha: vec![good.clone()],
             },
             ScheduleTable {
@@ -551,10 +613,49 @@ mod tests {
                 bound_sigmas: Some(0.0),
                 noise_scale: None,
                 low_noise: None,
+                quiet_gain: None,
                 alpha: vec![good.clone()],
             },
         ] {
             assert!(bad.check().is_err(), "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn quiet_gain_keeps_half_the_move_at_its_level_and_all_of_it_far_above() {
+        let q = QuietGain {
+            level: 0.003,
+            points: 10_000,
+            power: 3.0,
+        };
+        let n = 10_000;
+        assert_eq!(q.gain(0.0, n), 0.0);
+        assert!((q.gain(0.003, n) - 0.5).abs() < 1e-12);
+        assert!(q.gain(0.0015, n) < 0.12);
+        assert!(q.gain(0.01, n) > 0.97 && q.gain(0.01, n) < 1.0);
+        assert!(q.gain(0.03, n) > 0.999);
+        assert_eq!(q.gain(f64::MAX, n), 1.0);
+        let gains: Vec<f64> = (0..40).map(|i| q.gain(i as f64 * 1e-3, n)).collect();
+        assert!(gains.windows(2).all(|w| w[0] < w[1]), "{gains:?}");
+        // Four times the points, half the spacing: half the level.
+        assert!((q.gain(0.0015, 40_000) - 0.5).abs() < 1e-12);
+        assert!(q.gain(0.003, 2_500) < q.gain(0.003, n));
+        let mut table = PAPER_SCHEDULE.clone();
+        table.quiet_gain = Some(q);
+        assert_eq!(table.check(), Ok(()));
+        for bad in [
+            (0.0, 1, 3.0),
+            (0.003, 1, 0.0),
+            (f64::NAN, 1, 3.0),
+            (0.003, 1, f64::INFINITY),
+            (0.003, 0, 3.0),
+        ] {
+            table.quiet_gain = Some(QuietGain {
+                level: bad.0,
+                points: bad.1,
+                power: bad.2,
+            });
+            assert!(table.check().is_err(), "{bad:?}");
         }
     }
 
@@ -569,6 +670,7 @@ mod tests {
                 velocity_steps: 1,
                 iterations: 1,
             }),
+            quiet_gain: None,
             alpha: vec![row(10_000, &[(0.01, 0.8), (0.02, 0.9)])],
         };
         assert_eq!(table.check(), Ok(()));

@@ -17,8 +17,8 @@ pub mod weights;
 
 pub use config::{CheapConv, HybridPfConfig, ParameterCounts, ShortDecoder};
 pub use inference::{
-    AlphaRow, LowNoiseSteps, MAX_ITERATIONS, NoiseScale, PatchStep, ScheduleTable, StepSchedule,
-    VELOCITY_STEP, denoise, denoise_patches, schedule_for,
+    AlphaRow, LowNoiseSteps, MAX_ITERATIONS, NoiseScale, PatchStep, QuietGain, ScheduleTable,
+    StepSchedule, VELOCITY_STEP, denoise, denoise_patches, schedule_for,
 };
 pub use network::HybridPf;
 pub use weights::ModelMeta;

@@ -135,6 +135,7 @@ mod tests {
             bound_sigmas: Some(3.0),
             noise_scale: None,
             low_noise: None,
+            quiet_gain: None,
             alpha: vec![AlphaRow {
                 points: 10_000,
                 by_noise: vec![(0.01, 0.6), (0.03, 1.1)],
@@ -157,6 +158,7 @@ mod tests {
             bound_sigmas: Some(3.0),
             noise_scale: None,
             low_noise: None,
+            quiet_gain: None,
             alpha: vec![AlphaRow {
                 points: 10_000,
                 by_noise: vec![(0.03, 1.1), (0.01, 0.6)],

@@ -183,6 +183,11 @@ struct ValidateArgs {
     /// score steps: `BELOW,VELOCITY_STEPS,ITERATIONS` (0: none), instead of the model's.
     #[arg(long, value_delimiter = ',')]
     low_noise: Option<Vec<f64>>,
+    /// Keep g = σ̂ᵖ / (σ̂ᵖ + εᵖ) of each patch's move, p = POWER, ε = LEVEL
+    /// at POINTS points (as 1/√N at others): `LEVEL,POINTS,POWER` (0: all
+    /// of it), instead of the model's.
+    #[arg(long, value_delimiter = ',')]
+    quiet_gain: Option<Vec<f64>>,
     /// Also a cell whose noise grows along x from the first level to the
     /// second, e.g. `0.005,0.03`.
     #[arg(long, value_delimiter = ',')]
@@ -285,6 +290,23 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
                 iterations: *iterations as usize,
             }),
             _ => return Err("--low-noise takes BELOW,VELOCITY_STEPS,ITERATIONS or 0".into()),
+        };
+        table.check()?;
+        plan.schedule = Some(table);
+    }
+    if let Some(q) = &args.quiet_gain {
+        let mut table = plan
+            .schedule
+            .clone()
+            .unwrap_or_else(|| hybridpf_model::inference::PAPER_SCHEDULE.clone());
+        table.quiet_gain = match q.as_slice() {
+            [0.0] => None,
+            [level, points, power] => Some(hybridpf_model::QuietGain {
+                level: *level,
+                points: *points as usize,
+                power: *power,
+            }),
+            _ => return Err("--quiet-gain takes LEVEL,POINTS,POWER or 0".into()),
         };
         table.check()?;
         plan.schedule = Some(table);
