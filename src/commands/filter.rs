@@ -400,8 +400,15 @@ pub(crate) fn report_plans(planned: &[PlannedSteps]) {
             String::new()
         };
         let score = format!("{} step{}", planned.iterations, plural(planned.iterations));
+        // Quiet clouds keep only part of the network's move (`quiet_gain`).
+        let gain = planned.median_gain();
+        let kept = if gain < 0.995 {
+            format!(", {:.0} % of the move kept (median)", gain * 100.0)
+        } else {
+            String::new()
+        };
         eprintln!(
-            "alpha=auto: estimated noise {:.2} % of the bounding radius ({:.2}–{:.2} % over {} patches), median α {:.2}, {velocity}{score}",
+            "alpha=auto: estimated noise {:.2} % of the bounding radius ({:.2}–{:.2} % over {} patches), median α {:.2}, {velocity}{score}{kept}",
             level * 100.0,
             lo * 100.0,
             hi * 100.0,

@@ -109,6 +109,13 @@ impl PlannedSteps {
         a.get(a.len() / 2).copied().unwrap_or(0.0)
     }
 
+    /// The median of the patches' share of their move kept (1 for a fixed rule).
+    pub fn median_gain(&self) -> f32 {
+        let mut g: Vec<f32> = self.steps.iter().map(|s| s.gain).collect();
+        g.sort_by(f32::total_cmp);
+        g.get(g.len() / 2).copied().unwrap_or(1.0)
+    }
+
     /// The lowest and highest patch level (0, 0 for a fixed rule).
     pub fn level_range(&self) -> (f64, f64) {
         let lo = self.levels.iter().copied().fold(f64::INFINITY, f64::min);
@@ -374,6 +381,9 @@ mod tests {
         }
         let (lo, hi) = planned.level_range();
         assert!(hi > 3.0 * lo, "{lo} {hi}");
+        let gains: Vec<f32> = planned.steps.iter().map(|s| s.gain).collect();
+        let median = planned.median_gain();
+        assert!(gains.iter().any(|&g| g < median) && gains.iter().any(|&g| g > median));
         // Too few points for an estimate: the network runs unbounded.
         let tiny = &pts[..100];
         let plan = PatchPlan::new(tiny, &config);
