@@ -72,6 +72,18 @@ fn filter_noise(dir: &Path, name: &str, kind: &str, level: f64) -> ((f64, f64), 
     (eval(&input, &clean, &m), eval(&out, &clean, &m))
 }
 
+/// Both CD and P2M of `output` below those of `input`.
+fn assert_better(case: &str, input: (f64, f64), output: (f64, f64)) {
+    assert!(
+        output.0 < input.0 && output.1 < input.1,
+        "{case}: CD {:.3} → {:.3}, P2M {:.3} → {:.3}",
+        input.0,
+        output.0,
+        input.1,
+        output.1
+    );
+}
+
 fn check_shape(name: &str, levels: &[f64]) {
     let dir = tempfile::tempdir().unwrap();
     let (one_percent, _) = filter_case(dir.path(), name, 0.01);
@@ -88,14 +100,7 @@ fn check_shape(name: &str, levels: &[f64]) {
                 one_percent.1
             );
         } else {
-            assert!(
-                output.0 < input.0 && output.1 < input.1,
-                "{name} at {level}: CD {:.2} → {:.2}, P2M {:.2} → {:.2}",
-                input.0,
-                output.0,
-                input.1,
-                output.1
-            );
+            assert_better(&format!("{name} at {level}"), input, output);
         }
     }
 }
@@ -133,13 +138,6 @@ fn quiet_clouds_are_not_harmed() {
     ] {
         let (input, output) = filter_noise(dir.path(), name, kind, level);
         println!("{name} {kind} {level}: input {input:?} → output {output:?}");
-        assert!(
-            output.0 < input.0 && output.1 < input.1,
-            "{name}, {kind} {level}: CD {:.3} → {:.3}, P2M {:.3} → {:.3}",
-            input.0,
-            output.0,
-            input.1,
-            output.1
-        );
+        assert_better(&format!("{name}, {kind} {level}"), input, output);
     }
 }

@@ -260,12 +260,21 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
         Some(&[from, to]) if from >= 0.0 && to >= 0.0 => Some((from, to)),
         Some(_) => return Err("--graded takes two levels ≥ 0, e.g. 0.005,0.03".into()),
     };
-    if let Some(n) = &args.noise_scale {
+    // Each override edits the model's table (the paper's without one).
+    let override_table = |plan: &mut validate::ValidationPlan,
+                          edit: &dyn Fn(&mut hybridpf_model::ScheduleTable)|
+     -> Result<(), String> {
         let mut table = plan
             .schedule
             .clone()
             .unwrap_or_else(|| hybridpf_model::inference::PAPER_SCHEDULE.clone());
-        table.noise_scale = match n.as_slice() {
+        edit(&mut table);
+        table.check()?;
+        plan.schedule = Some(table);
+        Ok(())
+    };
+    if let Some(n) = &args.noise_scale {
+        let scale = match n.as_slice() {
             [0.0] => None,
             [sigma, min, max] => Some(hybridpf_model::NoiseScale {
                 sigma: *sigma,
@@ -274,15 +283,10 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
             }),
             _ => return Err("--noise-scale takes SIGMA,MIN,MAX or 0".into()),
         };
-        table.check()?;
-        plan.schedule = Some(table);
+        override_table(&mut plan, &|t| t.noise_scale = scale)?;
     }
     if let Some(l) = &args.low_noise {
-        let mut table = plan
-            .schedule
-            .clone()
-            .unwrap_or_else(|| hybridpf_model::inference::PAPER_SCHEDULE.clone());
-        table.low_noise = match l.as_slice() {
+        let low = match l.as_slice() {
             [0.0] => None,
             [below, velocity, iterations] => Some(hybridpf_model::LowNoiseSteps {
                 below: *below,
@@ -291,15 +295,10 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
             }),
             _ => return Err("--low-noise takes BELOW,VELOCITY_STEPS,ITERATIONS or 0".into()),
         };
-        table.check()?;
-        plan.schedule = Some(table);
+        override_table(&mut plan, &|t| t.low_noise = low)?;
     }
     if let Some(q) = &args.quiet_gain {
-        let mut table = plan
-            .schedule
-            .clone()
-            .unwrap_or_else(|| hybridpf_model::inference::PAPER_SCHEDULE.clone());
-        table.quiet_gain = match q.as_slice() {
+        let gain = match q.as_slice() {
             [0.0] => None,
             [level, points, power] => Some(hybridpf_model::QuietGain {
                 level: *level,
@@ -308,19 +307,13 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
             }),
             _ => return Err("--quiet-gain takes LEVEL,POINTS,POWER or 0".into()),
         };
-        table.check()?;
-        plan.schedule = Some(table);
+        override_table(&mut plan, &|t| t.quiet_gain = gain)?;
     }
     if let Some(b) = args.bound_sigmas {
         if !(b.is_finite() && b >= 0.0) {
             return Err("--bound-sigmas must be a number ≥ 0".into());
         }
-        let mut table = plan
-            .schedule
-            .clone()
-            .unwrap_or_else(|| hybridpf_model::inference::PAPER_SCHEDULE.clone());
-        table.bound_sigmas = (b > 0.0).then_some(b);
-        plan.schedule = Some(table);
+        override_table(&mut plan, &|t| t.bound_sigmas = (b > 0.0).then_some(b))?;
     }
     eprintln!(
         "validating {} ({}) on {}",
