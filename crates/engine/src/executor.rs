@@ -119,9 +119,10 @@ impl PatchDenoiser for ModelDenoiser {
             return Ok(patches.to_vec());
         }
         // Patches whose points may not move measurably (a clean region's
-        // bound) come back as they are, without running the network.
+        // bound, times the share of the move it keeps) come back as they
+        // are, without running the network.
         let moving: Vec<usize> = (0..patches.len())
-            .filter(|&p| steps[p].max_displacement > STILL)
+            .filter(|&p| steps[p].max_displacement * steps[p].gain > STILL)
             .collect();
         if moving.len() < patches.len() {
             let mut out = patches.to_vec();
@@ -164,6 +165,57 @@ impl PatchDenoiser for ModelDenoiser {
 mod tests {
     use super::*;
     use hybridpf_model::HybridPfConfig;
+
+    #[test]
+    fn a_patch_keeps_its_gain_of_the_move_in_its_own_frame() {
+        let device = Device::flex();
+        let mut denoiser = ModelDenoiser::new(HybridPfConfig::fast().init(&device), device);
+        let patch: Vec<[f32; 3]> = (0..40)
+            .map(|i| {
+                let t = i as f32 * 0.37;
+                [t.sin() * 0.1, t.cos() * 0.1, (t * 0.5).sin() * 0.05]
+            })
+            .collect();
+        // Magnified, bounded and with a velocity step, so that the gain is
+        // seen to apply to the whole move, after the bound, undone by the scale.
+        let step = |gain: f32| PatchStep {
+            alpha: 0.8,
+            max_displacement: 0.02,
+            scale: 2.0,
+            velocity_steps: 1,
+            gain,
+        };
+        let patches = vec![patch.clone(); 3];
+        let out = denoiser
+            .denoise(&patches, 2, &[step(1.0), step(0.5), step(0.0)])
+            .unwrap();
+        let moved = |q: &[[f32; 3]]| -> Vec<[f32; 3]> {
+            patch
+                .iter()
+                .zip(q)
+                .map(|(a, b)| [0, 1, 2].map(|c| b[c] - a[c]))
+                .collect()
+        };
+        let (full, half, none) = (moved(&out[0]), moved(&out[1]), moved(&out[2]));
+        assert!(
+            full.iter().flatten().any(|v| v.abs() > 1e-4),
+            "the network moved the points"
+        );
+        for ((f, h), z) in full.iter().zip(&half).zip(&none) {
+            for c in 0..3 {
+                assert!((h[c] - 0.5 * f[c]).abs() < 1e-6, "{h:?} against {f:?}");
+                assert!(z[c].abs() < 1e-6, "{z:?}");
+            }
+        }
+        // A move kept at so small a share that it cannot be seen skips the
+        // network (and so comes back exactly as it went in).
+        let still = PatchStep {
+            gain: 1e-5,
+            ..step(1.0)
+        };
+        let out = denoiser.denoise(&patches[..1], 2, &[still]).unwrap();
+        assert_eq!(out[0], patch);
+    }
 
     #[test]
     fn half_batches_come_back_in_patch_order() {

@@ -112,12 +112,14 @@ pub struct QuietGain {
 
 impl QuietGain {
     /// The share of the move kept by a patch at estimated level `sigma` of
-    /// a cloud of `points` points.
+    /// a cloud of `points` points. Clouds smaller than `points` are held at
+    /// `level` (as α rows are held beyond the tuned sizes): how the
+    /// network's error grows on sparser clouds was not measured.
     pub fn gain(&self, sigma: f64, points: usize) -> f64 {
         if sigma <= 0.0 {
             return 0.0;
         }
-        let level = self.level * (self.points as f64 / points.max(1) as f64).sqrt();
+        let level = self.level * (self.points as f64 / points.max(self.points) as f64).sqrt();
         let r = (sigma / level).powf(self.power);
         if r.is_finite() { r / (1.0 + r) } else { 1.0 }
     }
@@ -639,7 +641,8 @@ mod tests {
         assert!(gains.windows(2).all(|w| w[0] < w[1]), "{gains:?}");
         // Four times the points, half the spacing: half the level.
         assert!((q.gain(0.0015, 40_000) - 0.5).abs() < 1e-12);
-        assert!(q.gain(0.003, 2_500) < q.gain(0.003, n));
+        // Smaller clouds than the level's are held at it.
+        assert_eq!(q.gain(0.003, 2_500), q.gain(0.003, n));
         let mut table = PAPER_SCHEDULE.clone();
         table.quiet_gain = Some(q);
         assert_eq!(table.check(), Ok(()));

@@ -300,7 +300,7 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
     if let Some(q) = &args.quiet_gain {
         let gain = match q.as_slice() {
             [0.0] => None,
-            [level, points, power] => Some(hybridpf_model::QuietGain {
+            [level, points, power] if points.fract() == 0.0 => Some(hybridpf_model::QuietGain {
                 level: *level,
                 points: *points as usize,
                 power: *power,
