@@ -5,6 +5,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use hybridpf_pointcloud::PointCloud;
+use hybridpf_pointcloud::noise::{NoiseKind, add_noise};
 use hybridpf_pointcloud::ply::{ReadLimits, read_ply, write_ply};
 use serde_json::Value;
 
@@ -41,28 +42,21 @@ fn rt() -> tokio::runtime::Runtime {
 
 /// A wavy sheet of `n` points (1 % noise-like ripples).
 fn cloud(n: usize) -> Vec<u8> {
-    sheet(n, |i| 0.004 * ((i * 7919) % 13) as f64 / 13.0)
+    let pts = sheet(n, |i| 0.004 * ((i * 7919) % 13) as f64 / 13.0);
+    write_ply(&PointCloud::from_positions(pts), None)
 }
 
-/// A wavy sheet of `n` points with random noise of per-axis deviation
-/// `sigma` across it.
-fn noisy_cloud(n: usize, sigma: f64) -> Vec<u8> {
-    sheet(n, |i| {
-        // splitmix64: a reproducible uniform in [0, 1), twelve summed for a normal.
-        let uniform = |k: u64| {
-            let mut z = k.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            (z ^ (z >> 31)) as f64 / u64::MAX as f64
-        };
-        sigma * ((0..12).map(|k| uniform(i as u64 * 12 + k)).sum::<f64>() - 6.0)
-    })
+/// A wavy sheet of `n` points with Gaussian noise of `level` (a fraction
+/// of its bounding radius).
+fn noisy_cloud(n: usize, level: f64) -> Vec<u8> {
+    let pts = add_noise(&sheet(n, |_| 0.0), NoiseKind::Gaussian, level, 7);
+    write_ply(&PointCloud::from_positions(pts), None)
 }
 
 /// A wavy sheet of `n` points, point `i` offset by `offset(i)` across it.
-fn sheet(n: usize, offset: impl Fn(usize) -> f64) -> Vec<u8> {
+fn sheet(n: usize, offset: impl Fn(usize) -> f64) -> Vec<[f64; 3]> {
     let side = (n as f64).sqrt().ceil() as usize;
-    let pts: Vec<[f64; 3]> = (0..n)
+    (0..n)
         .map(|i| {
             let (x, y) = (
                 (i % side) as f64 / side as f64,
@@ -70,8 +64,7 @@ fn sheet(n: usize, offset: impl Fn(usize) -> f64) -> Vec<u8> {
             );
             [x, y, 0.05 * (9.0 * x).sin() + offset(i)]
         })
-        .collect();
-    write_ply(&PointCloud::from_positions(pts), None)
+        .collect()
 }
 
 async fn post(url: &str, body: Vec<u8>) -> (u16, reqwest::header::HeaderMap, Value) {
@@ -283,10 +276,10 @@ fn filter_tiles_large_clouds() {
     let dir = tempfile::tempdir().unwrap();
     let s = start(dir.path(), &["--tile-points", "1200"]);
     rt().block_on(async {
-        // Really noisy (1 % of the sheet's size): `cloud`'s offsets lie on
+        // Really noisy (1.5 % of its radius): `cloud`'s offsets lie on
         // tilted planes that read as almost clean, and a clean patch keeps
         // almost none of its move (`quiet_gain`).
-        let body = noisy_cloud(5000, 0.01);
+        let body = noisy_cloud(5000, 0.015);
         let r = reqwest::Client::new()
             .post(format!("{}/filter", s.http))
             .header("content-type", "application/ply")

@@ -104,16 +104,18 @@ pub struct PlannedSteps {
 impl PlannedSteps {
     /// The median of the patches' α (the one α of a fixed rule).
     pub fn median_alpha(&self) -> f32 {
-        let mut a: Vec<f32> = self.steps.iter().map(|s| s.alpha).collect();
-        a.sort_by(f32::total_cmp);
-        a.get(a.len() / 2).copied().unwrap_or(0.0)
+        self.median_of(|s| s.alpha).unwrap_or(0.0)
     }
 
     /// The median of the patches' share of their move kept (1 for a fixed rule).
     pub fn median_gain(&self) -> f32 {
-        let mut g: Vec<f32> = self.steps.iter().map(|s| s.gain).collect();
-        g.sort_by(f32::total_cmp);
-        g.get(g.len() / 2).copied().unwrap_or(1.0)
+        self.median_of(|s| s.gain).unwrap_or(1.0)
+    }
+
+    fn median_of(&self, field: impl Fn(&PatchStep) -> f32) -> Option<f32> {
+        let mut v: Vec<f32> = self.steps.iter().map(field).collect();
+        v.sort_by(f32::total_cmp);
+        v.get(v.len() / 2).copied()
     }
 
     /// The lowest and highest patch level (0, 0 for a fixed rule).
@@ -170,6 +172,8 @@ pub fn plan_steps(points: &[[f64; 3]], plan: &PatchPlan, rule: &StepRule) -> Pla
             let iterations = schedule.iterations;
             // Like α, the steps follow the whole cloud's level.
             let velocity_steps = table.as_ref().map_or(0, |t| t.velocity_steps(cloud_level));
+            let noise_scale = table.as_ref().and_then(|t| t.noise_scale);
+            let quiet_gain = table.as_ref().and_then(|t| t.quiet_gain);
             let steps = levels
                 .iter()
                 .map(|&level| match field {
@@ -179,14 +183,8 @@ pub fn plan_steps(points: &[[f64; 3]], plan: &PatchPlan, rule: &StepRule) -> Pla
                         alpha: schedule.alpha,
                         velocity_steps,
                         max_displacement: bound.map_or(f32::INFINITY, |b| (b * level) as f32),
-                        scale: table
-                            .as_ref()
-                            .and_then(|t| t.noise_scale)
-                            .map_or(1.0, |n| n.factor(level) as f32),
-                        gain: table
-                            .as_ref()
-                            .and_then(|t| t.quiet_gain)
-                            .map_or(1.0, |q| q.gain(level, points.len()) as f32),
+                        scale: noise_scale.map_or(1.0, |n| n.factor(level) as f32),
+                        gain: quiet_gain.map_or(1.0, |q| q.gain(level, points.len()) as f32),
                     },
                 })
                 .collect();
