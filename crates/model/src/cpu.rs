@@ -16,6 +16,8 @@ use burn::nn::Linear;
 use burn::prelude::*;
 use rayon::prelude::*;
 
+use crate::simd::multiversioned;
+
 /// Points per GEMM tile: k·POINTS rows keep the tile in L2 and the GEMM efficient.
 const POINTS: usize = 8;
 
@@ -84,6 +86,7 @@ pub fn edge_max(
         .map(|b| floats(b.val()))
         .unwrap_or_else(|| vec![0.0; c]);
 
+    let level = crate::simd::level();
     let mut out = vec![0.0f32; b * n * c];
     out.par_chunks_mut(POINTS * c).enumerate().for_each_init(
         || {
@@ -98,20 +101,9 @@ pub fn edge_max(
         |(edges, mid, product), (chunk, out)| {
             let first = chunk * POINTS;
             let points = out.len() / c;
-            for p in 0..points {
-                let i = first + p;
-                let patch = i / n;
-                let ci = &centre[i * c..(i + 1) * c];
-                for slot in 0..k {
-                    let j = patch * n + idx[i * k + slot] as usize;
-                    let nj = &neighbour[j * c..(j + 1) * c];
-                    let row = &mut edges[(p * k + slot) * c..(p * k + slot + 1) * c];
-                    for ((e, a), b) in row.iter_mut().zip(ci).zip(nj) {
-                        *e = (a + b).max(0.0);
-                    }
-                }
-            }
             let rows = points * k;
+            let edges = &mut edges[..rows * c];
+            gather_edges(level, &centre, &neighbour, &idx, first, n, k, c, edges);
             match &down {
                 Some(down) => {
                     row_major_gemm(rows, c, rank, edges, down, mid);
@@ -119,27 +111,75 @@ pub fn edge_max(
                 }
                 None => row_major_gemm(rows, c, c, edges, &weight, product),
             }
-            for p in 0..points {
-                let i = first + p;
-                let o = &mut out[p * c..(p + 1) * c];
-                o.fill(f32::NEG_INFINITY);
-                for slot in 0..k {
-                    let row = &product[(p * k + slot) * c..(p * k + slot + 1) * c];
-                    for (m, v) in o.iter_mut().zip(row) {
-                        *m = m.max(*v);
-                    }
-                }
-                // The bias and the (monotone) activation commute with the maximum.
-                for ((m, bias), self_branch) in
-                    o.iter_mut().zip(&bias).zip(&node[i * c..(i + 1) * c])
-                {
-                    let edge = *m + bias;
-                    *m = if activation { edge.max(0.0) } else { edge } + self_branch;
-                }
-            }
+            let node = &node[first * c..(first + points) * c];
+            max_over_edges(level, &product[..rows * c], k, &bias, node, activation, out);
         },
     );
     Tensor::from_data(TensorData::new(out, [b, n, c]), &device)
+}
+
+multiversioned! {
+    /// ReLU(centre_i + neighbour_j) for the k edges of each point i from
+    /// `first` on, one row of C per edge (`edges` holds points × k rows);
+    /// `idx` holds each point's k neighbours, indices into its patch of `n`.
+    #[allow(clippy::too_many_arguments)]
+    fn gather_edges(
+        level: Level,
+        centre: &[f32],
+        neighbour: &[f32],
+        idx: &[i64],
+        first: usize,
+        n: usize,
+        k: usize,
+        c: usize,
+        edges: &mut [f32],
+    ) {
+        for (p, point_edges) in edges.chunks_exact_mut(k * c).enumerate() {
+            let i = first + p;
+            let patch = i / n;
+            let ci = &centre[i * c..(i + 1) * c];
+            for (slot, row) in point_edges.chunks_exact_mut(c).enumerate() {
+                let j = patch * n + idx[i * k + slot] as usize;
+                let nj = &neighbour[j * c..(j + 1) * c];
+                for ((e, a), b) in row.iter_mut().zip(ci).zip(nj) {
+                    *e = (a + b).max(0.0);
+                }
+            }
+        }
+    }
+}
+
+multiversioned! {
+    /// For each point: the maximum over its k edge rows of `product`, plus
+    /// the bias, through the activation, plus the point's `node` row.
+    fn max_over_edges(
+        level: Level,
+        product: &[f32],
+        k: usize,
+        bias: &[f32],
+        node: &[f32],
+        activation: bool,
+        out: &mut [f32],
+    ) {
+        let c = bias.len();
+        for ((o, edges), self_branch) in out
+            .chunks_exact_mut(c)
+            .zip(product.chunks_exact(k * c))
+            .zip(node.chunks_exact(c))
+        {
+            o.fill(f32::NEG_INFINITY);
+            for row in edges.chunks_exact(c) {
+                for (m, v) in o.iter_mut().zip(row) {
+                    *m = m.max(*v);
+                }
+            }
+            // The bias and the (monotone) activation commute with the maximum.
+            for ((m, bias), self_branch) in o.iter_mut().zip(bias).zip(self_branch) {
+                let edge = *m + bias;
+                *m = if activation { edge.max(0.0) } else { edge } + self_branch;
+            }
+        }
+    }
 }
 
 /// out[..rows × n] = a[..rows × inner] · b (inner × n), all row-major.
@@ -206,6 +246,19 @@ mod tests {
                 .fold(0.0f32, f32::max);
             assert!(worst <= 1e-5 * scale.max(1.0), "{worst} (scale {scale})");
         }
+    }
+
+    #[test]
+    fn both_simd_levels_give_the_same_scores() {
+        use crate::simd::{Level, with_level};
+        let device = Device::flex();
+        let model = HybridPfConfig::lite()
+            .with_long_conv3(Some(crate::CheapConv::new(Some(24), 12)))
+            .init(&device);
+        let x = Tensor::<3>::random([2, 203, 3], Distribution::Normal(0.0, 0.1), &device);
+        let portable = floats(with_level(Level::Portable, || model.score(x.clone())));
+        let best = floats(with_level(Level::Avx2, || model.score(x)));
+        assert_eq!(portable, best, "the variants differ");
     }
 
     #[test]

@@ -3,7 +3,8 @@
 use burn::prelude::*;
 use rayon::prelude::*;
 
-use crate::cpu::floats;
+use crate::cpu::{floats, row_major_gemm};
+use crate::simd::multiversioned;
 
 /// The `k` nearest neighbours of every point of every patch, the point itself
 /// excluded (the reference asks for k + 1 and removes the self loop by index;
@@ -53,65 +54,164 @@ pub fn knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
 const SELF_DISTANCE: f32 = 1e30;
 
 /// The CPU path of [`knn`]: the same distances, in the same float order,
-/// computed row by row and selected at once, without the [B, N, N] distance
-/// tensor and its five element-wise passes (memory-bound on the CPU). burn's
-/// CPU top-k sorts every row in full (52 ms per 1000-point patch and graph
-/// measured here), so rows are selected here instead.
+/// computed a block of rows at a time and selected at once, without the
+/// [B, N, N] distance tensor and its five element-wise passes (memory-bound
+/// on the CPU). burn's CPU top-k sorts every row in full (52 ms per
+/// 1000-point patch and graph measured here), so rows are selected here
+/// instead. The per-row work runs with AVX2 where the CPU has it
+/// ([`crate::simd`]); both paths give the same graph.
 fn cpu_knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
     let [b, n, c] = x.dims();
     let device = x.device();
+    let xs = floats(x);
     let idx = if c <= 4 {
-        let xs = floats(x);
-        select_rows(b, n, k, |patch, i, row| {
-            let points = &xs[patch * n * c..(patch + 1) * n * c];
-            let xi = &points[i * c..(i + 1) * c];
-            row.extend(points.chunks_exact(c).map(|xj| {
-                let mut d = 0.0f32;
-                for (a, b) in xi.iter().zip(xj) {
-                    let diff = a - b;
-                    d += diff * diff;
-                }
-                d
-            }));
-        })
+        position_rows(&xs, b, n, c, k)
     } else {
-        let sq = floats((x.clone() * x.clone()).sum_dim(2)); // [B, N]
-        let gram = floats(x.clone().matmul(x.swap_dims(1, 2))); // [B, N, N]
-        select_rows(b, n, k, |patch, i, row| {
-            let sq = &sq[patch * n..(patch + 1) * n];
-            let r = patch * n + i;
-            row.extend(
-                gram[r * n..(r + 1) * n]
-                    .iter()
-                    .zip(sq)
-                    .map(|(g, sq_j)| sq[i] + sq_j - g * 2.0),
-            );
-        })
+        feature_rows(&xs, b, n, c, k)
     };
     Tensor::from_data(TensorData::new(idx, [b, n, k]), &device)
 }
 
-/// The k nearest of every point of `b` patches of `n`: `distances(patch, i,
-/// row)` appends point i's distances to every point of its patch to `row`;
-/// the point itself is then excluded and the row selected.
-fn select_rows(
-    b: usize,
-    n: usize,
-    k: usize,
-    distances: impl Fn(usize, usize, &mut Vec<f32>) + Sync,
-) -> Vec<i32> {
+/// Rows of a graph computed together: a feature graph's block of the Gram
+/// matrix (ROW_BLOCK × N floats) stays in L2 while it is selected.
+const ROW_BLOCK: usize = 32;
+
+/// The output of `b` patches of `n` points cut into blocks of at most
+/// `ROW_BLOCK` rows of one patch each: (first row, its `k` slots per row).
+fn row_blocks(idx: &mut [i32], n: usize, k: usize) -> Vec<(usize, &mut [i32])> {
+    idx.chunks_mut(n * k)
+        .enumerate()
+        .flat_map(|(patch, rows)| {
+            rows.chunks_mut(ROW_BLOCK * k)
+                .enumerate()
+                .map(move |(block, out)| (patch * n + block * ROW_BLOCK, out))
+        })
+        .collect()
+}
+
+/// [`cpu_knn`] for positions (`c` ≤ 4): exact squared differences, summed
+/// axis by axis. Each patch is laid out axis by axis first, so that one
+/// row's distances are a plain loop over contiguous coordinates.
+fn position_rows(xs: &[f32], b: usize, n: usize, c: usize, k: usize) -> Vec<i32> {
+    let axes = transposed(xs, b, n, c);
+    let level = crate::simd::level();
     let mut idx = vec![0i32; b * n * k];
-    idx.par_chunks_mut(k).enumerate().for_each_init(
-        || (Vec::with_capacity(n), Selection::default()),
-        |(row, selection), (r, out)| {
-            let (patch, i) = (r / n, r % n);
-            row.clear();
-            distances(patch, i, row);
-            row[i] += SELF_DISTANCE;
-            smallest_k(row, k, selection, out);
+    row_blocks(&mut idx, n, k).into_par_iter().for_each_init(
+        || (vec![0.0f32; n], Selection::default()),
+        |(row, selection), (first, out)| {
+            let patch = first / n;
+            let axes = &axes[patch * n * c..(patch + 1) * n * c];
+            let first = first - patch * n;
+            position_block(level, axes, c, first, row, k, selection, out);
         },
     );
     idx
+}
+
+multiversioned! {
+    /// The rows `first..` of one patch's position graph (`axes`: C × N).
+    fn position_block(
+        level: Level,
+        axes: &[f32],
+        c: usize,
+        first: usize,
+        row: &mut [f32],
+        k: usize,
+        selection: &mut Selection,
+        out: &mut [i32],
+    ) {
+        let n = row.len();
+        debug_assert_eq!(axes.len(), c * n);
+        for (r, out) in out.chunks_exact_mut(k).enumerate() {
+            let i = first + r;
+            row.fill(0.0);
+            for axis in axes.chunks_exact(n) {
+                let xi = axis[i];
+                for (d, xj) in row.iter_mut().zip(axis) {
+                    let diff = xi - xj;
+                    *d += diff * diff;
+                }
+            }
+            row[i] += SELF_DISTANCE;
+            smallest_k(row, k, selection, out);
+        }
+    }
+}
+
+/// [`cpu_knn`] for features (`c` > 4): ‖a‖² + ‖b‖² − 2·a·b from the Gram
+/// matrix, as the tensor definition, but a block of rows at a time into a
+/// reused buffer. The whole [B, N, N] Gram tensor (4 MB per 1000-point
+/// patch) cost more to allocate, zero, fault in and copy out than its
+/// GEMM (a third of the kNN time in a filter run's profile).
+fn feature_rows(xs: &[f32], b: usize, n: usize, c: usize, k: usize) -> Vec<i32> {
+    let sq: Vec<f32> = xs
+        .chunks_exact(c)
+        .map(|v| v.iter().map(|a| a * a).sum())
+        .collect();
+    // The GEMM packs the patch's features for every block of rows, and packs
+    // them fastest contiguous as the C × N operand.
+    let features = transposed(xs, b, n, c);
+    let level = crate::simd::level();
+    let mut idx = vec![0i32; b * n * k];
+    row_blocks(&mut idx, n, k).into_par_iter().for_each_init(
+        || (vec![0.0f32; ROW_BLOCK * n], Selection::default()),
+        |(gram, selection), (first, out)| {
+            let rows = out.len() / k;
+            let patch = first / n;
+            let gram = &mut gram[..rows * n];
+            row_major_gemm(
+                rows,
+                c,
+                n,
+                &xs[first * c..(first + rows) * c],
+                &features[patch * n * c..(patch + 1) * n * c],
+                gram,
+            );
+            let sq = &sq[patch * n..(patch + 1) * n];
+            let first = first - patch * n;
+            feature_block(level, gram, sq, first, k, selection, out);
+        },
+    );
+    idx
+}
+
+multiversioned! {
+    /// The rows `first..` of one patch's feature graph from their Gram rows.
+    fn feature_block(
+        level: Level,
+        gram: &mut [f32],
+        sq: &[f32],
+        first: usize,
+        k: usize,
+        selection: &mut Selection,
+        out: &mut [i32],
+    ) {
+        let n = sq.len();
+        for ((r, out), row) in out.chunks_exact_mut(k).enumerate().zip(gram.chunks_exact_mut(n)) {
+            let i = first + r;
+            for (g, sq_j) in row.iter_mut().zip(sq) {
+                *g = sq[i] + sq_j - *g * 2.0;
+            }
+            row[i] += SELF_DISTANCE;
+            smallest_k(row, k, selection, out);
+        }
+    }
+}
+
+/// Each of `b` patches of `n` rows of `c` values, transposed to `c` rows of `n`.
+fn transposed(xs: &[f32], b: usize, n: usize, c: usize) -> Vec<f32> {
+    let mut out = vec![0.0f32; b * n * c];
+    for (patch, out) in out.chunks_exact_mut(n * c).enumerate() {
+        for (j, v) in xs[patch * n * c..(patch + 1) * n * c]
+            .chunks_exact(c)
+            .enumerate()
+        {
+            for (l, &value) in v.iter().enumerate() {
+                out[l * n + j] = value;
+            }
+        }
+    }
+    out
 }
 
 /// Reused buffers of [`smallest_k`].
@@ -119,48 +219,61 @@ fn select_rows(
 struct Selection {
     keys: Vec<i32>,
     minima: Vec<i32>,
+    /// The minima, reordered by the selection of the bound.
+    order: Vec<i32>,
     best: Vec<(i32, u32)>,
 }
 
 /// Writes the indices of the `out.len()` smallest entries of `row` into
 /// `out`, smallest first, ties by index (as a stable sort would order them).
 ///
-/// The row is cut into at least 4k groups; the k-th smallest group minimum
-/// bounds the k-th smallest entry from above (k distinct entries lie at or
-/// below it), so every entry of the answer, ties at the k-th included, is at
-/// or below that bound, and only those few are sorted. Two passes over the
-/// row and a selection over the group minima; keeping the k best in order
+/// The row is dealt into G ≥ 4k groups (entry j to group j mod G); the k-th
+/// smallest group minimum bounds the k-th smallest entry from above (k
+/// distinct entries lie at or below it), so every entry of the answer, ties
+/// at the k-th included, is at or below that bound and in one of the k
+/// groups (more on ties) whose minimum is; only those groups are scanned
+/// and only their entries under the bound sorted. Dealing the row out
+/// makes the minima one element-wise pass over its G-wide slices (it
+/// vectorises, with no reduction across lanes). Keeping the k best in order
 /// while scanning instead shifts most of the first few hundred entries in
-/// (16 % of a filter run's profile that way, about 10 % now).
+/// (16 % of a filter run's profile that way).
+#[inline(always)]
 fn smallest_k(row: &[f32], k: usize, s: &mut Selection, out: &mut [i32]) {
     let k = k.min(row.len());
     if k == 0 {
         return;
     }
-    s.keys.clear();
-    s.keys.extend(row.iter().map(|&d| order_key(d)));
-    let group = (row.len() / (4 * k)).max(1);
+    let groups = (4 * k).next_multiple_of(LANES).min(row.len());
+    s.keys.resize(row.len(), 0);
     s.minima.clear();
-    s.minima.extend(
-        s.keys
-            .chunks(group)
-            .map(|g| g.iter().copied().fold(i32::MAX, i32::min)),
-    );
-    let bound = *s.minima.select_nth_unstable(k - 1).1;
+    s.minima.resize(groups, i32::MAX);
+    for (keys, distances) in s.keys.chunks_mut(groups).zip(row.chunks(groups)) {
+        for ((key, &d), minimum) in keys.iter_mut().zip(distances).zip(s.minima.iter_mut()) {
+            *key = order_key(d);
+            *minimum = (*minimum).min(*key);
+        }
+    }
+    s.order.clear();
+    s.order.extend_from_slice(&s.minima);
+    let bound = *s.order.select_nth_unstable(k - 1).1;
     s.best.clear();
-    s.best.extend(
-        s.keys
-            .iter()
-            .enumerate()
-            .filter(|&(_, &key)| key <= bound)
-            .map(|(j, &key)| (key, j as u32)),
-    );
+    for (g, _) in s.minima.iter().enumerate().filter(|&(_, &m)| m <= bound) {
+        s.best.extend(
+            (g..row.len())
+                .step_by(groups)
+                .map(|j| (s.keys[j], j as u32))
+                .filter(|&(key, _)| key <= bound),
+        );
+    }
     // (key, index) pairs sort as (distance, index).
     s.best.sort_unstable();
     for (o, &(_, j)) in out.iter_mut().zip(&s.best) {
         *o = j as i32;
     }
 }
+
+/// Lanes of an AVX2 register of i32s: the group count is a multiple of it.
+const LANES: usize = 8;
 
 /// An integer that orders as `f32::total_cmp` orders the distance, with NaN
 /// (from non-finite features) mapped to +∞ so it is never a neighbour
@@ -207,7 +320,14 @@ mod tests {
                 .wrapping_add(1442695040888963407);
             (state >> 40) as f32 / (1u64 << 24) as f32
         };
-        for (m, k, levels) in [(1000, 32, 0), (200, 16, 5), (50, 49, 3), (33, 32, 0)] {
+        for (m, k, levels) in [
+            (1000, 32, 0),
+            (1000, 8, 7),
+            (1001, 16, 0),
+            (200, 16, 5),
+            (50, 49, 3),
+            (33, 32, 0),
+        ] {
             for _ in 0..20 {
                 // `levels` > 0 quantises the values so that many tie.
                 let row: Vec<f32> = (0..m)
@@ -240,6 +360,38 @@ mod tests {
         let mut all = vec![0i32; 99];
         smallest_k(&row, 99, &mut Selection::default(), &mut all);
         assert_eq!(&all[97..], &[99, 3], "NaNs come last, by index");
+    }
+
+    #[test]
+    fn both_simd_levels_build_the_same_graph() {
+        use crate::simd::{Level, with_level};
+        let device = Device::flex();
+        // Positions and features; rows not a multiple of the block; k up to n − 1.
+        for (c, n, k) in [
+            (3, 301, 16),
+            (3, 40, 39),
+            (24, 300, 8),
+            (64, 257, 32),
+            (5, 33, 1),
+        ] {
+            let x = Tensor::<3>::random(
+                [2, n, c],
+                burn::tensor::Distribution::Normal(0.0, 1.0),
+                &device,
+            );
+            let graph = |level| {
+                with_level(level, || knn(x.clone(), k))
+                    .into_data()
+                    .convert::<i64>()
+                    .try_to_vec::<i64>()
+                    .unwrap()
+            };
+            assert_eq!(
+                graph(Level::Portable),
+                graph(Level::Avx2),
+                "c = {c}, n = {n}, k = {k}"
+            );
+        }
     }
 
     #[test]

@@ -13,6 +13,7 @@ pub mod import;
 pub mod inference;
 pub mod knn;
 pub mod network;
+pub mod simd;
 pub mod weights;
 
 pub use config::{CheapConv, HybridPfConfig, ParameterCounts, ShortDecoder};
