@@ -53,8 +53,9 @@ pub fn knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
 /// Added to a point's distance to itself so it is never its own neighbour.
 const SELF_DISTANCE: f32 = 1e30;
 
-/// The CPU path of [`knn`]: the same distances, in the same float order,
-/// computed a block of rows at a time and selected at once, without the
+/// The CPU path of [`knn`]: the same distance formulas, computed a block of
+/// rows at a time and selected at once (feature graphs' Gram values can
+/// differ from a batched matmul's in the last bit), without the
 /// [B, N, N] distance tensor and its five element-wise passes (memory-bound
 /// on the CPU). burn's CPU top-k sorts every row in full (52 ms per
 /// 1000-point patch and graph measured here), so rows are selected here
@@ -231,7 +232,7 @@ struct Selection {
 /// smallest group minimum bounds the k-th smallest entry from above (k
 /// distinct entries lie at or below it), so every entry of the answer, ties
 /// at the k-th included, is at or below that bound and in one of the k
-/// groups (more on ties) whose minimum is; only those groups are scanned
+/// groups (more on ties) whose minimum is too; only those groups are scanned
 /// and only their entries under the bound sorted. Dealing the row out
 /// makes the minima one element-wise pass over its G-wide slices (it
 /// vectorises, with no reduction across lanes). Keeping the k best in order

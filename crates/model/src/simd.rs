@@ -73,10 +73,12 @@ macro_rules! multiversioned {
         $(#[$meta])*
         $vis fn $name($level: $crate::simd::Level, $($arg: $ty),*) {
             #[inline(always)]
+            #[allow(clippy::too_many_arguments)]
             fn portable($($arg: $ty),*) $body
 
             #[cfg(target_arch = "x86_64")]
             #[target_feature(enable = "avx2")]
+            #[allow(clippy::too_many_arguments)]
             unsafe fn avx2($($arg: $ty),*) {
                 portable($($arg),*)
             }
