@@ -103,7 +103,7 @@ fn position_rows(xs: &[f32], b: usize, n: usize, c: usize, k: usize) -> Vec<i32>
             let patch = first / n;
             let axes = &axes[patch * n * c..(patch + 1) * n * c];
             let first = first - patch * n;
-            position_block(level, axes, c, first, row, k, selection, out);
+            position_block(level, axes, first, row, k, selection, out);
         },
     );
     idx
@@ -114,7 +114,6 @@ multiversioned! {
     fn position_block(
         level: Level,
         axes: &[f32],
-        c: usize,
         first: usize,
         row: &mut [f32],
         k: usize,
@@ -122,7 +121,6 @@ multiversioned! {
         out: &mut [i32],
     ) {
         let n = row.len();
-        debug_assert_eq!(axes.len(), c * n);
         for (r, out) in out.chunks_exact_mut(k).enumerate() {
             let i = first + r;
             row.fill(0.0);
@@ -190,8 +188,9 @@ multiversioned! {
         let n = sq.len();
         for ((r, out), row) in out.chunks_exact_mut(k).enumerate().zip(gram.chunks_exact_mut(n)) {
             let i = first + r;
+            let sq_i = sq[i];
             for (g, sq_j) in row.iter_mut().zip(sq) {
-                *g = sq[i] + sq_j - *g * 2.0;
+                *g = sq_i + sq_j - *g * 2.0;
             }
             row[i] += SELF_DISTANCE;
             smallest_k(row, k, selection, out);

@@ -55,13 +55,16 @@ fn detected() -> Level {
     })
 }
 
+/// Whether the CPU reports AVX2 (std caches the detection). Checked again
+/// at every dispatch: [`with_level`] may ask for `Avx2` on any machine, and
+/// the AVX2 variant must then not run.
 #[cfg(target_arch = "x86_64")]
-fn has_avx2() -> bool {
+pub(crate) fn has_avx2() -> bool {
     std::arch::is_x86_feature_detected!("avx2")
 }
 
 #[cfg(not(target_arch = "x86_64"))]
-fn has_avx2() -> bool {
+pub(crate) fn has_avx2() -> bool {
     false
 }
 
@@ -86,21 +89,13 @@ macro_rules! multiversioned {
             match $level {
                 // SAFETY: the guard checks at run time that the CPU reports AVX2.
                 #[cfg(target_arch = "x86_64")]
-                $crate::simd::Level::Avx2 if $crate::simd::avx2_allowed() => unsafe { avx2($($arg),*) },
+                $crate::simd::Level::Avx2 if $crate::simd::has_avx2() => unsafe { avx2($($arg),*) },
                 _ => portable($($arg),*),
             }
         }
     };
 }
 pub(crate) use multiversioned;
-
-/// Whether the CPU reports AVX2: [`with_level`] may ask for `Avx2` on any
-/// machine, and the AVX2 variant must then not run.
-#[inline]
-pub fn avx2_allowed() -> bool {
-    static ALLOWED: OnceLock<bool> = OnceLock::new();
-    *ALLOWED.get_or_init(has_avx2)
-}
 
 #[cfg(test)]
 mod tests {
