@@ -40,6 +40,7 @@ use crate::cloud::UnitSphere;
 use crate::mesh::{cross, dot};
 use crate::neighbours::{KdIndex, Neighbour};
 use rayon::prelude::*;
+use std::sync::OnceLock;
 
 /// Neighbours per fit, on every rung.
 const NEIGHBOURS: usize = 48;
@@ -99,9 +100,17 @@ struct Fit {
 pub struct NoiseField {
     stride: usize,
     points: usize,
-    /// Per sample (point `i · stride`), one fit per usable rung.
-    fits: Vec<Vec<Fit>>,
-    rungs: usize,
+    /// Per usable rung, its subset of the cloud (in its unit sphere; rung
+    /// 0 is the whole cloud, whose points are the samples' queries) and
+    /// that subset's index.
+    rungs: Vec<(Vec<[f64; 3]>, KdIndex)>,
+    /// Per rung, one fit per sample (point `i · stride`), made the first
+    /// time a region asks for that rung: a region stops at the lowest rung
+    /// that spans enough σ, so at low and moderate noise most clouds never
+    /// need the upper rungs (half to three quarters of the estimator's
+    /// time, which was a seventh of a 10K filter run's).
+    fits: Vec<OnceLock<Vec<Fit>>>,
+    samples: usize,
     cloud: f64,
     settings: EstimatorSettings,
 }
@@ -128,7 +137,8 @@ impl Default for EstimatorSettings {
 }
 
 impl NoiseField {
-    /// Fits every sample; `None` for clouds too small to fit
+    /// Samples the cloud and builds each rung's index (the fits are made
+    /// as regions ask for them); `None` for clouds too small to fit
     /// (`MIN_RUNG_POINTS` points or fewer).
     pub fn estimate(points: &[[f64; 3]]) -> Option<Self> {
         Self::estimate_with(points, EstimatorSettings::default())
@@ -145,7 +155,7 @@ impl NoiseField {
         // Nested random subsets: a point is on rung r if its hash is
         // divisible by RUNG_RATIOʳ. A hash, not a stride, because scans are
         // stored in scan-line or grid order, where strides are not uniform.
-        let mut rung_points: Vec<Vec<[f64; 3]>> = vec![unit.clone()];
+        let mut subsets: Vec<Vec<[f64; 3]>> = Vec::new();
         for r in 1..RUNGS {
             let every = RUNG_RATIO.pow(r as u32);
             let subset: Vec<[f64; 3]> = (0..n)
@@ -155,40 +165,49 @@ impl NoiseField {
             if subset.len() < MIN_RUNG_POINTS {
                 break;
             }
-            rung_points.push(subset);
+            subsets.push(subset);
         }
-        let indices: Vec<KdIndex> = rung_points.iter().map(|p| KdIndex::new(p)).collect();
-        let stride = (n / TARGET_SAMPLES).clamp(1, MAX_STRIDE);
-        let fits: Vec<Vec<Fit>> = (0..n)
-            .step_by(stride)
-            .collect::<Vec<_>>()
-            .par_iter()
-            .map(|&i| {
-                rung_points
-                    .iter()
-                    .zip(&indices)
-                    .map(|(pts, index)| {
-                        let nbrs = index.knn(&unit[i], NEIGHBOURS);
-                        let reach = nbrs.last().map_or(0.0, |nb| nb.dist2.sqrt());
-                        Fit {
-                            level: trimmed_residual_level(pts, &nbrs, &unit[i]) as f32,
-                            reach: reach as f32,
-                        }
-                    })
-                    .collect()
+        let rungs: Vec<(Vec<[f64; 3]>, KdIndex)> = std::iter::once(unit)
+            .chain(subsets)
+            .map(|pts| {
+                let index = KdIndex::new(&pts);
+                (pts, index)
             })
             .collect();
+        let stride = (n / TARGET_SAMPLES).clamp(1, MAX_STRIDE);
         let mut field = Self {
             stride,
             points: n,
-            rungs: rung_points.len(),
-            fits,
+            samples: n.div_ceil(stride),
+            fits: rungs.iter().map(|_| OnceLock::new()).collect(),
+            rungs,
             cloud: 0.0,
             settings,
         };
-        let all: Vec<usize> = (0..field.fits.len()).collect();
+        let all: Vec<usize> = (0..field.samples).collect();
         field.cloud = field.level_of_samples(&all);
         Some(field)
+    }
+
+    /// Every sample's fit on `rung`, made on first use.
+    fn fits_on(&self, rung: usize) -> &[Fit] {
+        self.fits[rung].get_or_init(|| {
+            let (pts, index) = &self.rungs[rung];
+            let queries = &self.rungs[0].0;
+            (0..self.points)
+                .step_by(self.stride)
+                .collect::<Vec<_>>()
+                .par_iter()
+                .map(|&i| {
+                    let nbrs = index.knn(&queries[i], NEIGHBOURS);
+                    let reach = nbrs.last().map_or(0.0, |nb| nb.dist2.sqrt());
+                    Fit {
+                        level: trimmed_residual_level(pts, &nbrs, &queries[i]) as f32,
+                        reach: reach as f32,
+                    }
+                })
+                .collect()
+        })
     }
 
     /// The noise level of the whole cloud.
@@ -213,13 +232,13 @@ impl NoiseField {
     /// the choice.
     pub fn rungs_of(&self, members: Option<&[usize]>) -> Vec<(f64, f64)> {
         let samples = match members {
-            None => (0..self.fits.len()).collect(),
+            None => (0..self.samples).collect(),
             Some(m) => self.samples_of(m.iter().copied()),
         };
         if samples.is_empty() {
             return Vec::new();
         }
-        (0..self.rungs)
+        (0..self.rungs.len())
             .map(|rung| self.rung_of(&samples, rung))
             .collect()
     }
@@ -236,7 +255,8 @@ impl NoiseField {
     /// The uncalibrated level (the quantile) and the median reach of
     /// `samples` on one rung.
     fn rung_of(&self, samples: &[usize], rung: usize) -> (f64, f64) {
-        let fits = samples.iter().map(|&s| self.fits[s][rung]);
+        let fits = self.fits_on(rung);
+        let fits = samples.iter().map(|&s| fits[s]);
         let mut levels: Vec<f64> = fits.clone().map(|f| f.level as f64).collect();
         let mut reaches: Vec<f64> = fits.map(|f| f.reach as f64).collect();
         (
@@ -248,7 +268,7 @@ impl NoiseField {
     fn level_of_samples(&self, samples: &[usize]) -> f64 {
         // (reach / REACH·level, corrected level) of the rung that came closest.
         let mut closest = (f64::NEG_INFINITY, 0.0);
-        for rung in 0..self.rungs {
+        for rung in 0..self.rungs.len() {
             let (raw, reach) = self.rung_of(samples, rung);
             // Sized from the uncalibrated value, so the calibration does not
             // feed back into how much structure the neighbourhoods take in.
