@@ -221,7 +221,8 @@ struct Selection {
     minima: Vec<i32>,
     /// The minima, reordered by the selection of the bound.
     order: Vec<i32>,
-    best: Vec<(i32, u32)>,
+    /// Candidates, (key as an unsigned order) · 2³² + index.
+    best: Vec<u64>,
 }
 
 /// Writes the indices of the `out.len()` smallest entries of `row` into
@@ -256,19 +257,28 @@ fn smallest_k(row: &[f32], k: usize, s: &mut Selection, out: &mut [i32]) {
     s.order.clear();
     s.order.extend_from_slice(&s.minima);
     let bound = *s.order.select_nth_unstable(k - 1).1;
-    s.best.clear();
-    for (g, _) in s.minima.iter().enumerate().filter(|&(_, &m)| m <= bound) {
-        s.best.extend(
-            (g..row.len())
-                .step_by(groups)
-                .map(|j| (s.keys[j], j as u32))
-                .filter(|&(key, _)| key <= bound),
-        );
+    // Candidates are written unconditionally and kept by advancing the end
+    // (about one scanned entry in seven is kept: a branch on it mispredicts),
+    // packed as key · 2³² + index, which sorts as (distance, index).
+    let n = row.len();
+    s.best.resize(n, 0);
+    let mut kept = 0;
+    for (g, &minimum) in s.minima.iter().enumerate() {
+        if minimum > bound {
+            continue;
+        }
+        let mut j = g;
+        while j < n {
+            let key = s.keys[j];
+            s.best[kept] = u64::from(key as u32 ^ 0x8000_0000) << 32 | j as u64;
+            kept += usize::from(key <= bound);
+            j += groups;
+        }
     }
-    // (key, index) pairs sort as (distance, index).
-    s.best.sort_unstable();
-    for (o, &(_, j)) in out.iter_mut().zip(&s.best) {
-        *o = j as i32;
+    let best = &mut s.best[..kept];
+    best.sort_unstable();
+    for (o, &packed) in out.iter_mut().zip(best.iter()) {
+        *o = packed as u32 as i32;
     }
 }
 
