@@ -16,6 +16,7 @@ use burn::nn::Linear;
 use burn::prelude::*;
 use rayon::prelude::*;
 
+use crate::edgeconv::EdgeConv;
 use crate::simd::multiversioned;
 
 /// Points per GEMM tile: k·POINTS rows keep the tile in L2 and the GEMM efficient.
@@ -46,45 +47,266 @@ pub(crate) fn floats<const D: usize>(t: Tensor<D>) -> Vec<f32> {
         .expect("float32 values")
 }
 
+/// A batch of patches on the host, [B, N, C] row-major: what the CPU
+/// inference path passes between layers instead of tensors (burn-flex
+/// copies a tensor's values on every conversion and zeroes every new one).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Rows {
+    pub values: Vec<f32>,
+    pub b: usize,
+    pub n: usize,
+    pub c: usize,
+}
+
+impl Rows {
+    pub fn from_tensor(t: Tensor<3>) -> Self {
+        let [b, n, c] = t.dims();
+        Self {
+            values: floats(t),
+            b,
+            n,
+            c,
+        }
+    }
+
+    pub fn into_tensor(self, device: &Device) -> Tensor<3> {
+        Tensor::from_data(
+            TensorData::new(self.values, [self.b, self.n, self.c]),
+            device,
+        )
+    }
+
+    /// Each row followed by `other`'s row (channels concatenated).
+    pub fn cat(&self, other: &Rows) -> Rows {
+        assert_eq!(
+            (self.b, self.n),
+            (other.b, other.n),
+            "concatenated rows differ in shape"
+        );
+        let c = self.c + other.c;
+        let mut values = Vec::with_capacity(self.b * self.n * c);
+        for (a, b) in self
+            .values
+            .chunks_exact(self.c)
+            .zip(other.values.chunks_exact(other.c))
+        {
+            values.extend_from_slice(a);
+            values.extend_from_slice(b);
+        }
+        Rows {
+            values,
+            b: self.b,
+            n: self.n,
+            c,
+        }
+    }
+
+    /// Each patch's channel means, [B, C].
+    fn means(&self) -> Vec<f32> {
+        let mut means = vec![0.0f32; self.b * self.c];
+        for (patch, mean) in self
+            .values
+            .chunks_exact(self.n * self.c)
+            .zip(means.chunks_exact_mut(self.c))
+        {
+            for row in patch.chunks_exact(self.c) {
+                for (m, v) in mean.iter_mut().zip(row) {
+                    *m += v;
+                }
+            }
+            mean.iter_mut().for_each(|m| *m /= self.n as f32);
+        }
+        means
+    }
+
+    /// The values with each patch's mean subtracted.
+    pub(crate) fn centred(&self) -> Vec<f32> {
+        let means = self.means();
+        let mut values = self.values.clone();
+        for (patch, mean) in values
+            .chunks_exact_mut(self.n * self.c)
+            .zip(means.chunks_exact(self.c))
+        {
+            for row in patch.chunks_exact_mut(self.c) {
+                for (v, m) in row.iter_mut().zip(mean) {
+                    *v -= m;
+                }
+            }
+        }
+        values
+    }
+}
+
+/// A Linear's weight ([C_in, C_out] row-major) and bias (zeros without one).
+fn weight_and_bias(linear: &Linear) -> (Vec<f32>, Vec<f32>) {
+    let weight = floats(linear.weight.val());
+    let c_out = linear.weight.dims()[1];
+    let bias = linear
+        .bias
+        .as_ref()
+        .map(|b| floats(b.val()))
+        .unwrap_or_else(|| vec![0.0; c_out]);
+    (weight, bias)
+}
+
+/// A Linear on every row.
+pub fn linear_rows(linear: &Linear, x: &Rows) -> Rows {
+    let (weight, bias) = weight_and_bias(linear);
+    let c = bias.len();
+    let mut values = vec![0.0f32; x.b * x.n * c];
+    values
+        .par_chunks_mut(PROJECTION_ROWS * c)
+        .zip(x.values.par_chunks(PROJECTION_ROWS * x.c))
+        .for_each(|(out, input)| {
+            row_major_gemm(out.len() / c, x.c, c, input, &weight, out);
+            for row in out.chunks_exact_mut(c) {
+                row.iter_mut().zip(&bias).for_each(|(v, b)| *v += b);
+            }
+        });
+    Rows {
+        values,
+        b: x.b,
+        n: x.n,
+        c,
+    }
+}
+
+/// One EdgeConv layer at inference on the CPU (see [`EdgeConv::forward`]):
+/// the first edge Linear's two per-node halves and the self branch as
+/// GEMMs on the patch-mean-shifted features, then the per-edge part fused.
+/// `graph`: [B, N, k] neighbour indices into each patch. burn-flex ran the
+/// projections as a dozen tensor ops, each allocating and zeroing its
+/// output (a fifth of a 10K filter run's profile).
+pub fn edge_conv_rows(conv: &EdgeConv, h: &Rows, graph: &[i32]) -> Rows {
+    let Rows { b, n, c: c_in, .. } = *h;
+    let k = graph.len() / (b * n);
+    assert_eq!(graph.len(), b * n * k, "one graph row per point");
+    let (w, edge_bias) = weight_and_bias(&conv.edge_in); // [2·c_in, c]
+    let c = edge_bias.len();
+    let (w_centre, w_neighbour) = w.split_at(c_in * c);
+    let w_difference: Vec<f32> = w_centre
+        .iter()
+        .zip(w_neighbour)
+        .map(|(a, b)| a - b)
+        .collect();
+    let (w_node, node_bias) = weight_and_bias(&conv.node); // [c_in, c]
+
+    // Each patch's features shifted by its mean m (the shift cancels:
+    // W_a·h_i + W_b·(h_j − h_i) = (W_a − W_b)·(h_i − m) + W_b·(h_j − m) + W_a·m),
+    // which keeps the per-edge sum from cancelling large common terms in f32.
+    let means = h.means();
+    let shifted = h.centred();
+    let mut centre_offset = vec![0.0f32; b * c];
+    row_major_gemm(b, c_in, c, &means, w_centre, &mut centre_offset);
+    with_projection_buffers(|[centre, neighbour, node]| {
+        for buffer in [&mut *centre, &mut *neighbour, &mut *node] {
+            buffer.resize(b * n * c, 0.0);
+        }
+        let rows = b * n * c;
+        let (centre, neighbour, node) = (
+            &mut centre[..rows],
+            &mut neighbour[..rows],
+            &mut node[..rows],
+        );
+        centre
+            .par_chunks_mut(PROJECTION_ROWS * c)
+            .zip(neighbour.par_chunks_mut(PROJECTION_ROWS * c))
+            .zip(node.par_chunks_mut(PROJECTION_ROWS * c))
+            .enumerate()
+            .for_each(|(chunk, ((centre, neighbour), node))| {
+                let first = chunk * PROJECTION_ROWS;
+                let rows = centre.len() / c;
+                let input = &shifted[first * c_in..(first + rows) * c_in];
+                row_major_gemm(rows, c_in, c, input, &w_difference, centre);
+                row_major_gemm(rows, c_in, c, input, w_neighbour, neighbour);
+                let input = &h.values[first * c_in..(first + rows) * c_in];
+                row_major_gemm(rows, c_in, c, input, &w_node, node);
+                for (r, (centre, node)) in centre
+                    .chunks_exact_mut(c)
+                    .zip(node.chunks_exact_mut(c))
+                    .enumerate()
+                {
+                    let patch = (first + r) / n;
+                    let offsets = &centre_offset[patch * c..(patch + 1) * c];
+                    for ((v, o), bias) in centre.iter_mut().zip(offsets).zip(&edge_bias) {
+                        *v = *v + o + bias;
+                    }
+                    for (v, bias) in node.iter_mut().zip(&node_bias) {
+                        *v += bias;
+                        if conv.activation {
+                            *v = v.max(0.0);
+                        }
+                    }
+                }
+            });
+        let values = edge_max(
+            centre,
+            neighbour,
+            graph,
+            [b, n, k, c],
+            conv.edge_down.as_ref(),
+            &conv.edge_out,
+            conv.activation,
+            node,
+        );
+        Rows { values, b, n, c }
+    })
+}
+
+thread_local! {
+    /// The per-node projections' buffers, kept between layers and calls:
+    /// allocated afresh, each layer's (up to 8 MB apiece) was faulted in
+    /// and cleared by the kernel again.
+    static PROJECTIONS: std::cell::RefCell<[Vec<f32>; 3]> = Default::default();
+}
+
+/// Runs `f` on this thread's projection buffers, or on fresh ones where
+/// they are in use (a rayon worker that stole another layer's work while
+/// waiting inside this one).
+fn with_projection_buffers<T>(f: impl FnOnce(&mut [Vec<f32>; 3]) -> T) -> T {
+    PROJECTIONS.with(|cell| match cell.try_borrow_mut() {
+        Ok(mut buffers) => f(&mut buffers),
+        Err(_) => f(&mut Default::default()),
+    })
+}
+
+/// A graph tensor's indices, row-major.
+pub(crate) fn indices(graph: &Tensor<3, Int>) -> Vec<i32> {
+    graph
+        .to_data()
+        .convert::<i32>()
+        .try_into_vec::<i32>()
+        .expect("integer indices")
+}
+
+/// Rows of the per-node projections per GEMM (and per parallel task).
+const PROJECTION_ROWS: usize = 256;
+
 /// max_j act(W₂·ReLU(centre_i + neighbour_j) + b₂) + node_i for every point i,
 /// j over its `neighbours` row. `centre`, `neighbour`, `node`: [B, N, C];
-/// `neighbours`: [B, N, k] indices into each patch. With `edge_down`, W₂ is
-/// the product of its two factors (C → rank → C), applied one after the other.
-pub fn edge_max(
-    centre: Tensor<3>,
-    neighbour: Tensor<3>,
-    neighbours: &Tensor<3, Int>,
+/// `idx`: [B, N, k] indices into each patch. With `edge_down`, W₂ is the
+/// product of its two factors (C → rank → C), applied one after the other.
+#[allow(clippy::too_many_arguments)]
+fn edge_max(
+    centre: &[f32],
+    neighbour: &[f32],
+    idx: &[i32],
+    [b, n, k, c]: [usize; 4],
     edge_down: Option<&Linear>,
     edge_out: &Linear,
     activation: bool,
-    node: Tensor<3>,
-) -> Tensor<3> {
-    let [b, n, c] = centre.dims();
-    let k = neighbours.dims()[2];
-    let device = centre.device();
-    let centre = floats(centre);
-    let neighbour = floats(neighbour);
-    let node = floats(node);
-    let idx: Vec<i64> = neighbours
-        .to_data()
-        .convert::<i64>()
-        .try_into_vec::<i64>()
-        .expect("integer indices");
+    node: &[f32],
+) -> Vec<f32> {
     // Row-major [C_in, C_out] weights: C × C, or C × rank and rank × C.
     let down = edge_down.map(|d| floats(d.weight.val()));
+    let (weight, bias) = weight_and_bias(edge_out);
     let rank = down.as_ref().map_or(c, |d| d.len() / c);
-    let weight = floats(edge_out.weight.val());
     assert_eq!(
         weight.len(),
         rank * c,
         "the second edge Linear maps rank → C"
     );
     assert!(down.as_ref().is_none_or(|d| d.len() == c * rank));
-    let bias = edge_out
-        .bias
-        .as_ref()
-        .map(|b| floats(b.val()))
-        .unwrap_or_else(|| vec![0.0; c]);
 
     let level = crate::simd::level();
     let mut out = vec![0.0f32; b * n * c];
@@ -103,7 +325,7 @@ pub fn edge_max(
             let points = out.len() / c;
             let rows = points * k;
             let edges = &mut edges[..rows * c];
-            gather_edges(level, &centre, &neighbour, &idx, first, n, k, c, edges);
+            gather_edges(level, centre, neighbour, idx, first, n, k, c, edges);
             match &down {
                 Some(down) => {
                     row_major_gemm(rows, c, rank, edges, down, mid);
@@ -115,7 +337,7 @@ pub fn edge_max(
             max_over_edges(level, &product[..rows * c], k, &bias, node, activation, out);
         },
     );
-    Tensor::from_data(TensorData::new(out, [b, n, c]), &device)
+    out
 }
 
 multiversioned! {
@@ -127,7 +349,7 @@ multiversioned! {
         level: Level,
         centre: &[f32],
         neighbour: &[f32],
-        idx: &[i64],
+        idx: &[i32],
         first: usize,
         n: usize,
         k: usize,

@@ -55,25 +55,20 @@ impl EdgeConv {
     ///
     /// The first edge Linear is applied as two per-node projections: with
     /// W = [W_a | W_b], W·[h_i ‖ h_j − h_i] + b = (W_a − W_b)·h_i + b + W_b·h_j,
-    /// so only the second Linear runs per edge. Inference on the CPU takes a
-    /// fused kernel for the per-edge part ([`crate::cpu`]); training and GPUs
-    /// take tensor ops.
+    /// so only the second Linear runs per edge. Inference on the CPU takes
+    /// host-array kernels with the per-edge part fused ([`crate::cpu`]);
+    /// training and GPUs take tensor ops.
     pub fn forward(&self, h: Tensor<3>, neighbours: &Tensor<3, Int>) -> Tensor<3> {
+        if crate::cpu::fused_available(&h) {
+            let device = h.device();
+            let h = crate::cpu::Rows::from_tensor(h);
+            let graph = crate::cpu::indices(neighbours);
+            return crate::cpu::edge_conv_rows(self, &h, &graph).into_tensor(&device);
+        }
         let (centre, neighbour) = self.projections(h.clone());
-        let mut node = self.node.forward(h.clone());
+        let mut node = self.node.forward(h);
         if self.activation {
             node = relu(node);
-        }
-        if crate::cpu::fused_available(&h) {
-            return crate::cpu::edge_max(
-                centre,
-                neighbour,
-                neighbours,
-                self.edge_down.as_ref(),
-                &self.edge_out,
-                self.activation,
-                node,
-            );
         }
         let edges = relu(centre.unsqueeze_dim::<4>(2) + gather_neighbours(neighbour, neighbours));
         let edges = match &self.edge_down {

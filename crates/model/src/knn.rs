@@ -3,7 +3,7 @@
 use burn::prelude::*;
 use rayon::prelude::*;
 
-use crate::cpu::{floats, row_major_gemm};
+use crate::cpu::{Rows, row_major_gemm};
 use crate::simd::multiversioned;
 
 /// The `k` nearest neighbours of every point of every patch, the point itself
@@ -12,17 +12,19 @@ use crate::simd::multiversioned;
 /// with it). `x`: [B, N, C]; returns [B, N, k] indices into each patch, nearest
 /// first. Indices carry no gradient: the graph is built on detached values.
 pub fn knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
-    let [_, n, c] = x.dims();
+    let [b, n, c] = x.dims();
     assert!(
         k > 0 && k < n,
         "kNN with k = {k} needs 0 < k and more than {k} points per patch, got {n}"
     );
     let x = x.detach();
+    if x.device() == Device::flex() {
+        let device = x.device();
+        let idx = knn_rows(&Rows::from_tensor(x), k);
+        return Tensor::from_data(TensorData::new(idx, [b, n, k]), &device);
+    }
     // Centring per patch changes no distance but keeps the matmul form exact to more digits.
     let x = x.clone() - x.mean_dim(1);
-    if x.device() == Device::flex() {
-        return cpu_knn(x, k);
-    }
     let d = if c <= 4 {
         // Exact differences for positions: their 32nd-neighbour gaps are as small as 2e-6 relative.
         let mut d: Option<Tensor<3>> = None;
@@ -53,24 +55,28 @@ pub fn knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
 /// Added to a point's distance to itself so it is never its own neighbour.
 const SELF_DISTANCE: f32 = 1e30;
 
-/// The CPU path of [`knn`]: the same distance formulas, computed a block of
-/// rows at a time and selected at once (feature graphs' Gram values can
-/// differ from a batched matmul's in the last bit), without the
-/// [B, N, N] distance tensor and its five element-wise passes (memory-bound
-/// on the CPU). burn's CPU top-k sorts every row in full (52 ms per
-/// 1000-point patch and graph measured here), so rows are selected here
-/// instead. The per-row work runs with AVX2 where the CPU has it
-/// ([`crate::simd`]); both paths give the same graph.
-fn cpu_knn(x: Tensor<3>, k: usize) -> Tensor<3, Int> {
-    let [b, n, c] = x.dims();
-    let device = x.device();
-    let xs = floats(x);
-    let idx = if c <= 4 {
+/// The CPU path of [`knn`], on host rows ([B, N, k] indices, row-major):
+/// the same distance formulas, computed a block of rows at a time and
+/// selected at once (feature graphs' Gram values can differ from a batched
+/// matmul's in the last bit), without the [B, N, N] distance tensor and its
+/// five element-wise passes (memory-bound on the CPU). burn's CPU top-k
+/// sorts every row in full (52 ms per 1000-point patch and graph measured
+/// here), so rows are selected here instead. The per-row work runs with
+/// AVX2 where the CPU has it ([`crate::simd`]); both paths give the same
+/// graph.
+pub(crate) fn knn_rows(x: &Rows, k: usize) -> Vec<i32> {
+    let Rows { b, n, c, .. } = *x;
+    assert!(
+        k > 0 && k < n,
+        "kNN with k = {k} needs 0 < k and more than {k} points per patch, got {n}"
+    );
+    // Centring per patch changes no distance but keeps the Gram form exact to more digits.
+    let xs = x.centred();
+    if c <= 4 {
         position_rows(&xs, b, n, c, k)
     } else {
         feature_rows(&xs, b, n, c, k)
-    };
-    Tensor::from_data(TensorData::new(idx, [b, n, k]), &device)
+    }
 }
 
 /// Rows of a graph computed together: a feature graph's block of the Gram
@@ -313,6 +319,7 @@ pub fn gather_neighbours(values: Tensor<3>, idx: &Tensor<3, Int>) -> Tensor<4> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::cpu::floats;
 
     /// The reference: a full stable sort of every row by (distance, index).
     fn sorted_k(row: &[f32], k: usize) -> Vec<i32> {

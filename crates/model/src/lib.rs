@@ -5,6 +5,7 @@
 
 pub mod config;
 pub mod cpu;
+pub mod cpu_forward;
 pub mod decoder;
 pub mod edgeconv;
 pub mod encoder;

@@ -87,6 +87,11 @@ impl HybridPf {
 
     /// The LongModule's velocity v = D_L(E_L(x)) (StraightPCF's VelocityModule).
     pub fn velocity(&self, x: Tensor<3>) -> Tensor<3> {
+        if crate::cpu::fused_available(&x) {
+            return self
+                .long_decoder
+                .forward(crate::cpu_forward::long_features(self, x));
+        }
         self.long_decoder.forward(self.long_features(x).0.features)
     }
 
@@ -109,6 +114,9 @@ impl HybridPf {
 
     /// The score alone.
     pub fn score(&self, x: Tensor<3>) -> Tensor<3> {
+        if crate::cpu::fused_available(&x) {
+            return crate::cpu_forward::score(self, x);
+        }
         self.forward(x).score
     }
 }
