@@ -603,6 +603,53 @@ mod tests {
         );
     }
 
+    /// A unit sphere of `n` points (Fibonacci spiral) with Gaussian noise
+    /// of `sigma` along each axis.
+    fn noisy_sphere(n: usize, sigma: f64) -> Vec<[f64; 3]> {
+        let mut state = 11u64;
+        let mut gaussian = || {
+            let mut uniform = || {
+                state = mix(state);
+                ((state >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+            };
+            let (a, b) = (uniform(), uniform());
+            (-2.0 * a.ln()).sqrt() * (2.0 * std::f64::consts::PI * b).cos()
+        };
+        (0..n)
+            .map(|i| {
+                let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+                let r = (1.0 - z * z).sqrt();
+                let phi = i as f64 * std::f64::consts::PI * (3.0 - 5f64.sqrt());
+                [r * phi.cos(), r * phi.sin(), z].map(|v| v + sigma * gaussian())
+            })
+            .collect()
+    }
+
+    #[test]
+    fn rungs_are_fitted_only_when_a_region_needs_them() {
+        // A smooth 10K sphere at 1 % is read on the first rung alone (so are
+        // 50K spheres up to 5 % and 10K ones up to 8 %); at 20 % the first
+        // rung's neighbourhoods span too few σ.
+        for (sigma, needs_upper) in [(0.01, false), (0.2, true)] {
+            let points = noisy_sphere(10_000, sigma);
+            let lazy = NoiseField::estimate(&points).unwrap();
+            let fitted = lazy.fits.iter().filter(|f| f.get().is_some()).count();
+            assert_eq!(fitted > 1, needs_upper, "σ {sigma}: {fitted} rungs fitted");
+            // The same levels as with every rung fitted first.
+            let eager = NoiseField::estimate(&points).unwrap();
+            eager.rungs_of(None);
+            assert!(eager.fits.iter().all(|f| f.get().is_some()));
+            for region in [0..2000, 5000..5100] {
+                assert_eq!(lazy.level_of(region.clone()), eager.level_of(region));
+            }
+            assert_eq!(lazy.cloud_level(), eager.cloud_level());
+        }
+        let estimate = NoiseField::estimate(&noisy_sphere(10_000, 0.01))
+            .unwrap()
+            .cloud_level();
+        assert!((estimate / 0.01 - 1.0).abs() < 0.25, "estimated {estimate}");
+    }
+
     #[test]
     fn too_small_clouds_have_no_estimate() {
         assert!(estimate_noise_level(&[[0.0; 3]; 10]).is_none());
