@@ -47,6 +47,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
+    hybridpf_engine::allocator::keep_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Serve(args) => server::run(args),

@@ -3,6 +3,7 @@
 //! (a scene larger than memory is spilled to scratch files, `scene`).
 
 pub mod admission;
+pub mod allocator;
 pub mod ensemble;
 pub mod executor;
 pub mod metrics;

@@ -394,6 +394,7 @@ fn run_prepare(args: DataArgs) -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
+    hybridpf_engine::allocator::keep_freed_memory();
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Train(args) => train::run(args),
