@@ -1,4 +1,5 @@
-//! A fused CPU kernel for EdgeConv's per-edge part at inference.
+//! CPU kernels for inference: EdgeConv on host rows ([`Rows`]), its
+//! per-edge part fused.
 //!
 //! With tensor ops the edge tensor [B, N, k, C] is materialised three times
 //! (gather, add + ReLU, Linear) and reduced once, and flex's gather and
@@ -6,9 +7,10 @@
 //! points at a time instead: gather their neighbours' projections, add the
 //! centre projection, ReLU, multiply by the second edge Linear with a GEMM
 //! micro-kernel, take the maximum per point and add the self branch — every
-//! edge row stays in cache. Only used without autodiff on the CPU device;
-//! training and GPUs keep the tensor ops (same results to float rounding,
-//! tested).
+//! edge row stays in cache. The per-node projections before it are plain
+//! GEMMs on the rows. Only used without autodiff on the CPU device
+//! ([`crate::cpu_forward`] walks the network with it); training and GPUs
+//! keep the tensor ops (the same results to float rounding, tested).
 
 use std::cell::Cell;
 
@@ -445,7 +447,7 @@ pub(crate) fn row_major_gemm(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::HybridPfConfig;
+    use crate::{HybridPf, HybridPfConfig};
     use burn::tensor::Distribution;
 
     #[test]
@@ -458,15 +460,18 @@ mod tests {
         for config in [HybridPfConfig::fast(), HybridPfConfig::lite(), cheap] {
             let model = config.init(&device);
             let x = Tensor::<3>::random([3, 200, 3], Distribution::Normal(0.0, 0.1), &device);
-            let fused = floats(model.score(x.clone()));
-            let plain = floats(without_fused(|| model.score(x)));
-            let scale = plain.iter().fold(0.0f32, |m, v| m.max(v.abs()));
-            let worst = fused
-                .iter()
-                .zip(&plain)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0f32, f32::max);
-            assert!(worst <= 1e-5 * scale.max(1.0), "{worst} (scale {scale})");
+            // The score and the velocity (D_L on E_L's features), each walked on host rows.
+            for pass in [HybridPf::score, HybridPf::velocity] {
+                let fused = floats(pass(&model, x.clone()));
+                let plain = floats(without_fused(|| pass(&model, x.clone())));
+                let scale = plain.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                let worst = fused
+                    .iter()
+                    .zip(&plain)
+                    .map(|(a, b)| (a - b).abs())
+                    .fold(0.0f32, f32::max);
+                assert!(worst <= 1e-5 * scale.max(1.0), "{worst} (scale {scale})");
+            }
         }
     }
 
