@@ -13,7 +13,7 @@ pub const KEEP_FREED_MS: i64 = 10_000;
 /// the kernel, unless `MIMALLOC_PURGE_DELAY` is set. Inference frees and
 /// reallocates buffers of megabytes in every layer; with mimalloc's default
 /// delay they went back to the kernel and were faulted in and cleared again
-/// (20K page faults in a 50K filter run, about 5 % of its time; 1.1K with
+/// (16–21K page faults in a 50K filter run, about 3 % of its time; 1.1K with
 /// this). A service that goes idle still returns its memory, 10 s later.
 pub fn keep_freed_memory() {
     if std::env::var_os("MIMALLOC_PURGE_DELAY").is_none() {
