@@ -174,8 +174,10 @@ pub fn linear_rows(linear: &Linear, x: &Rows) -> Rows {
 }
 
 /// One EdgeConv layer at inference on the CPU (see [`EdgeConv::forward`]):
-/// the first edge Linear's two per-node halves and the self branch as
-/// GEMMs on the patch-mean-shifted features, then the per-edge part fused.
+/// the first edge Linear's two per-node halves as GEMMs on the
+/// patch-mean-shifted features, the self branch as one on the features as
+/// they are (the tensor ops' float order, which the parity tests hold to),
+/// then the per-edge part fused.
 /// `graph`: [B, N, k] neighbour indices into each patch. burn-flex ran the
 /// projections as a dozen tensor ops, each allocating and zeroing its
 /// output (a fifth of a 10K filter run's profile).
