@@ -123,7 +123,11 @@ impl Rows {
 
     /// The values with each patch's mean subtracted.
     pub(crate) fn centred(&self) -> Vec<f32> {
-        let means = self.means();
+        self.centred_by(&self.means())
+    }
+
+    /// The values with each patch's `means` ([B, C]) subtracted.
+    fn centred_by(&self, means: &[f32]) -> Vec<f32> {
         let mut values = self.values.clone();
         for (patch, mean) in values
             .chunks_exact_mut(self.n * self.c)
@@ -199,7 +203,7 @@ pub fn edge_conv_rows(conv: &EdgeConv, h: &Rows, graph: &[i32]) -> Rows {
     // W_a·h_i + W_b·(h_j − h_i) = (W_a − W_b)·(h_i − m) + W_b·(h_j − m) + W_a·m),
     // which keeps the per-edge sum from cancelling large common terms in f32.
     let means = h.means();
-    let shifted = h.centred();
+    let shifted = h.centred_by(&means);
     let mut centre_offset = vec![0.0f32; b * c];
     row_major_gemm(b, c_in, c, &means, w_centre, &mut centre_offset);
     with_projection_buffers(|[centre, neighbour, node]| {

@@ -16,8 +16,7 @@ use crate::network::HybridPf;
 pub fn score(model: &HybridPf, x: Tensor<3>) -> Tensor<3> {
     let device = x.device();
     let x = Rows::from_tensor(x);
-    let graph1 = knn_rows(&x, model.k);
-    let long = encoder(&model.long_encoder, &x, &graph1);
+    let (long, graph1) = long_rows(model, &x);
     let input = if model.long_conditioning {
         x.cat(&long)
     } else {
@@ -34,9 +33,15 @@ pub fn score(model: &HybridPf, x: Tensor<3>) -> Tensor<3> {
 /// E_L's features of `x` [B, N, 3].
 pub fn long_features(model: &HybridPf, x: Tensor<3>) -> Tensor<3> {
     let device = x.device();
-    let x = Rows::from_tensor(x);
-    let graph1 = knn_rows(&x, model.k);
-    encoder(&model.long_encoder, &x, &graph1).into_tensor(&device)
+    long_rows(model, &Rows::from_tensor(x))
+        .0
+        .into_tensor(&device)
+}
+
+/// E_L's features of `x` and its xyz graph (E_S's first graph too).
+fn long_rows(model: &HybridPf, x: &Rows) -> (Rows, Vec<i32>) {
+    let graph1 = knn_rows(x, model.k);
+    (encoder(&model.long_encoder, x, &graph1), graph1)
 }
 
 /// [`FeatureEncoder::forward`]: `graph1` is conv1's graph.

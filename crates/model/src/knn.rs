@@ -83,36 +83,52 @@ pub(crate) fn knn_rows(x: &Rows, k: usize) -> Vec<i32> {
 /// matrix (ROW_BLOCK × N floats) stays in L2 while it is selected.
 const ROW_BLOCK: usize = 32;
 
-/// The output of `b` patches of `n` points cut into blocks of at most
-/// `ROW_BLOCK` rows of one patch each: (first row, its `k` slots per row).
-fn row_blocks(idx: &mut [i32], n: usize, k: usize) -> Vec<(usize, &mut [i32])> {
-    idx.chunks_mut(n * k)
+/// A graph of `b` patches of `n` points, `k` neighbours a row, made in
+/// parallel blocks of at most `ROW_BLOCK` rows of one patch each:
+/// `block(state, patch, first, out)` fills the `k` slots of the rows
+/// `first..` (indices within the patch) into `out`; `init` makes each
+/// task's reused buffers.
+fn graph_in_blocks<S>(
+    b: usize,
+    n: usize,
+    k: usize,
+    init: impl Fn() -> S + Sync + Send,
+    block: impl Fn(&mut S, usize, usize, &mut [i32]) + Sync + Send,
+) -> Vec<i32> {
+    let mut idx = vec![0i32; b * n * k];
+    let blocks: Vec<(usize, usize, &mut [i32])> = idx
+        .chunks_mut(n * k)
         .enumerate()
         .flat_map(|(patch, rows)| {
             rows.chunks_mut(ROW_BLOCK * k)
                 .enumerate()
-                .map(move |(block, out)| (patch * n + block * ROW_BLOCK, out))
+                .map(move |(block, out)| (patch, block * ROW_BLOCK, out))
         })
-        .collect()
+        .collect();
+    blocks
+        .into_par_iter()
+        .for_each_init(init, |state, (patch, first, out)| {
+            block(state, patch, first, out)
+        });
+    idx
 }
 
-/// [`cpu_knn`] for positions (`c` ≤ 4): exact squared differences, summed
+/// [`knn_rows`] for positions (`c` ≤ 4): exact squared differences, summed
 /// axis by axis. Each patch is laid out axis by axis first, so that one
 /// row's distances are a plain loop over contiguous coordinates.
 fn position_rows(xs: &[f32], b: usize, n: usize, c: usize, k: usize) -> Vec<i32> {
     let axes = transposed(xs, b, n, c);
     let level = crate::simd::level();
-    let mut idx = vec![0i32; b * n * k];
-    row_blocks(&mut idx, n, k).into_par_iter().for_each_init(
+    graph_in_blocks(
+        b,
+        n,
+        k,
         || (vec![0.0f32; n], Selection::default()),
-        |(row, selection), (first, out)| {
-            let patch = first / n;
+        |(row, selection), patch, first, out| {
             let axes = &axes[patch * n * c..(patch + 1) * n * c];
-            let first = first - patch * n;
             position_block(level, axes, first, row, k, selection, out);
         },
-    );
-    idx
+    )
 }
 
 multiversioned! {
@@ -143,7 +159,7 @@ multiversioned! {
     }
 }
 
-/// [`cpu_knn`] for features (`c` > 4): ‖a‖² + ‖b‖² − 2·a·b from the Gram
+/// [`knn_rows`] for features (`c` > 4): ‖a‖² + ‖b‖² − 2·a·b from the Gram
 /// matrix, as the tensor definition, but a block of rows at a time into a
 /// reused buffer. The whole [B, N, N] Gram tensor (4 MB per 1000-point
 /// patch) cost more to allocate, zero, fault in and copy out than its
@@ -157,27 +173,27 @@ fn feature_rows(xs: &[f32], b: usize, n: usize, c: usize, k: usize) -> Vec<i32> 
     // them fastest contiguous as the C × N operand.
     let features = transposed(xs, b, n, c);
     let level = crate::simd::level();
-    let mut idx = vec![0i32; b * n * k];
-    row_blocks(&mut idx, n, k).into_par_iter().for_each_init(
+    graph_in_blocks(
+        b,
+        n,
+        k,
         || (vec![0.0f32; ROW_BLOCK * n], Selection::default()),
-        |(gram, selection), (first, out)| {
+        |(gram, selection), patch, first, out| {
             let rows = out.len() / k;
-            let patch = first / n;
             let gram = &mut gram[..rows * n];
+            let start = patch * n + first;
             row_major_gemm(
                 rows,
                 c,
                 n,
-                &xs[first * c..(first + rows) * c],
+                &xs[start * c..(start + rows) * c],
                 &features[patch * n * c..(patch + 1) * n * c],
                 gram,
             );
             let sq = &sq[patch * n..(patch + 1) * n];
-            let first = first - patch * n;
             feature_block(level, gram, sq, first, k, selection, out);
         },
-    );
-    idx
+    )
 }
 
 multiversioned! {

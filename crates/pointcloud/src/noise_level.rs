@@ -100,19 +100,24 @@ struct Fit {
 pub struct NoiseField {
     stride: usize,
     points: usize,
-    /// Per usable rung, its subset of the cloud (in its unit sphere; rung
-    /// 0 is the whole cloud, whose points are the samples' queries) and
-    /// that subset's index.
-    rungs: Vec<(Vec<[f64; 3]>, KdIndex)>,
-    /// Per rung, one fit per sample (point `i · stride`), made the first
-    /// time a region asks for that rung: a region stops at the lowest rung
-    /// that spans enough σ, so at low and moderate noise most clouds never
-    /// need the upper rungs (half to three quarters of the estimator's
-    /// time, which was a seventh of a 10K filter run's).
-    fits: Vec<OnceLock<Vec<Fit>>>,
-    samples: usize,
+    /// The usable rungs, lowest (the whole cloud) first.
+    rungs: Vec<Rung>,
     cloud: f64,
     settings: EstimatorSettings,
+}
+
+/// One rung of the scale ladder.
+struct Rung {
+    /// Its subset of the cloud, in the cloud's unit sphere (rung 0: the
+    /// whole cloud, whose points are the samples' queries on every rung).
+    points: Vec<[f64; 3]>,
+    index: KdIndex,
+    /// One fit per sample (point `i · stride`), made the first time a
+    /// region asks for this rung: a region stops at the lowest rung that
+    /// spans enough σ, so at low and moderate noise most clouds never need
+    /// the upper rungs (half to three quarters of the estimator's time,
+    /// which was a seventh of a 10K filter run's).
+    fits: OnceLock<Vec<Fit>>,
 }
 
 /// The estimator's tunable constants (the shipped ones are the default).
@@ -167,42 +172,48 @@ impl NoiseField {
             }
             subsets.push(subset);
         }
-        let rungs: Vec<(Vec<[f64; 3]>, KdIndex)> = std::iter::once(unit)
+        let rungs = std::iter::once(unit)
             .chain(subsets)
-            .map(|pts| {
-                let index = KdIndex::new(&pts);
-                (pts, index)
+            .map(|points| Rung {
+                index: KdIndex::new(&points),
+                points,
+                fits: OnceLock::new(),
             })
             .collect();
-        let stride = (n / TARGET_SAMPLES).clamp(1, MAX_STRIDE);
         let mut field = Self {
-            stride,
+            stride: (n / TARGET_SAMPLES).clamp(1, MAX_STRIDE),
             points: n,
-            samples: n.div_ceil(stride),
-            fits: rungs.iter().map(|_| OnceLock::new()).collect(),
             rungs,
             cloud: 0.0,
             settings,
         };
-        let all: Vec<usize> = (0..field.samples).collect();
+        let all: Vec<usize> = (0..field.samples()).collect();
         field.cloud = field.level_of_samples(&all);
         Some(field)
     }
 
+    /// How many samples the cloud has (points `0, stride, 2·stride, …`).
+    fn samples(&self) -> usize {
+        self.points.div_ceil(self.stride)
+    }
+
     /// Every sample's fit on `rung`, made on first use.
     fn fits_on(&self, rung: usize) -> &[Fit] {
-        self.fits[rung].get_or_init(|| {
-            let (pts, index) = &self.rungs[rung];
-            let queries = &self.rungs[0].0;
-            (0..self.points)
-                .step_by(self.stride)
-                .collect::<Vec<_>>()
-                .par_iter()
-                .map(|&i| {
-                    let nbrs = index.knn(&queries[i], NEIGHBOURS);
+        let Rung {
+            points,
+            index,
+            fits,
+        } = &self.rungs[rung];
+        fits.get_or_init(|| {
+            let queries = &self.rungs[0].points;
+            (0..self.samples())
+                .into_par_iter()
+                .map(|s| {
+                    let query = &queries[s * self.stride];
+                    let nbrs = index.knn(query, NEIGHBOURS);
                     let reach = nbrs.last().map_or(0.0, |nb| nb.dist2.sqrt());
                     Fit {
-                        level: trimmed_residual_level(pts, &nbrs, &queries[i]) as f32,
+                        level: trimmed_residual_level(points, &nbrs, query) as f32,
                         reach: reach as f32,
                     }
                 })
@@ -232,7 +243,7 @@ impl NoiseField {
     /// the choice.
     pub fn rungs_of(&self, members: Option<&[usize]>) -> Vec<(f64, f64)> {
         let samples = match members {
-            None => (0..self.samples).collect(),
+            None => (0..self.samples()).collect(),
             Some(m) => self.samples_of(m.iter().copied()),
         };
         if samples.is_empty() {
@@ -633,12 +644,12 @@ mod tests {
         for (sigma, needs_upper) in [(0.01, false), (0.2, true)] {
             let points = noisy_sphere(10_000, sigma);
             let lazy = NoiseField::estimate(&points).unwrap();
-            let fitted = lazy.fits.iter().filter(|f| f.get().is_some()).count();
+            let fitted = lazy.rungs.iter().filter(|r| r.fits.get().is_some()).count();
             assert_eq!(fitted > 1, needs_upper, "σ {sigma}: {fitted} rungs fitted");
             // The same levels as with every rung fitted first.
             let eager = NoiseField::estimate(&points).unwrap();
             eager.rungs_of(None);
-            assert!(eager.fits.iter().all(|f| f.get().is_some()));
+            assert!(eager.rungs.iter().all(|r| r.fits.get().is_some()));
             for region in [0..2000, 5000..5100] {
                 assert_eq!(lazy.level_of(region.clone()), eager.level_of(region));
             }
