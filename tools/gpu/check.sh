@@ -3,8 +3,8 @@
 # against the CPU on real shapes and prints patches/s and points/s for 10K,
 # 50K and 1M-point clouds at several batch sizes, within a 10-minute budget.
 # Uses target/release/hybridpf if it is there, else the packed
-# target/gpu/hybridpf.xz (tools/gpu/pack.sh); meshes from ../shared or
-# target/gpu/meshes. Writes report.md (and the clouds' timings) to $OUT.
+# target/gpu/hybridpf.xz (tools/gpu/pack.sh; tools/gpu/env.sh finds it, the
+# meshes and the Vulkan loader). Writes report.md to $OUT.
 set -uo pipefail
 cd "$(dirname "$0")/../.."
 out=${OUT:-$(mktemp -d)}
@@ -17,13 +17,7 @@ report="$out/report.md"
 say() { echo "$*" | tee -a "$report"; }
 left() { echo $((budget - SECONDS)); }
 
-bin=target/release/hybridpf
-if [[ ! -x $bin ]]; then
-  xz -dc target/gpu/hybridpf.xz >target/gpu/run/hybridpf && chmod +x target/gpu/run/hybridpf
-  bin=target/gpu/run/hybridpf
-fi
-meshes=../shared/data/train-meshes
-[[ -d $meshes ]] || meshes=target/gpu/meshes
+. tools/gpu/env.sh
 work=target/gpu/run
 
 say "# GPU executor check ($(date -u +%FT%TZ))"
@@ -31,7 +25,8 @@ say ""
 say '```'
 { nvidia-smi --query-gpu=name,driver_version,memory.total --format=csv,noheader 2>&1 || true
   lscpu | grep -E 'Model name|^CPU\(s\)' || true
-  ls /usr/share/vulkan/icd.d /etc/vulkan/icd.d 2>/dev/null || true; } | tee -a "$report"
+  ls /usr/share/vulkan/icd.d /etc/vulkan/icd.d 2>/dev/null || true
+  echo "VK_DRIVER_FILES=${VK_DRIVER_FILES:-}"; } | tee -a "$report"
 say '```'
 
 seconds() { # seconds of one filter run; args: backend batch in out
