@@ -42,7 +42,8 @@ else
   # Only the teacher's E_L features are used: the published LongModule with
   # a random ShortModule, made without a step.
   "$train_bin" train --run "$work/vmteacher" --preset lite --init-long "$vm" --long freeze \
-    --steps 0 --meshes "$meshes" --cache "$work/cache" --no-final-validation >/dev/null 2>&1
+    --steps 0 --meshes "$meshes" --cache "$work/cache" --no-final-validation >/dev/null 2>>"$summary" ||
+    say "the teacher could not be made"
   teacher=$work/vmteacher/$(cat "$work/vmteacher/latest")/model.bpk
   first=$(awk "BEGIN { print $minutes * 3 / 4 }")
   rest=$(awk "BEGIN { print $minutes / 4 }")
