@@ -31,29 +31,31 @@ mkdir -p "$work"
 run=$work/run
 summary="$out/train.md"
 say() { echo "$*" | tee -a "$summary"; }
-fixed=(--backend "$backend" --meshes "$meshes" --cache "$work/cache" --no-final-validation --log-every "${LOG_EVERY:-10}")
+data=(--meshes "$meshes" --cache "$work/cache" --no-final-validation)
+# One leg of the run: the trainer with the fixed options, its last lines kept.
+leg() {
+  "$train_bin" train --run "$run" "$@" --backend "$backend" "${data[@]}" --checkpoint-minutes 2 \
+    --log-every "${LOG_EVERY:-10}" 2>&1 | tail -4 | tee -a "$summary"
+}
 
 say "# GPU training ($(date -u +%FT%TZ)): $minutes min, batch $batch, patch $patch, lr $lr, ${NOISE_RANGE:+noise $NOISE_RANGE, }backend $backend"
 if [[ -n ${RESUME:-} ]]; then
   rm -rf "$run" && mkdir -p "$run" && tar -xf "$RESUME" -C "$run"
-  "$train_bin" train --run "$run" --resume --lr "$lr" --max-minutes "$minutes" \
-    --checkpoint-minutes 2 "${fixed[@]}" 2>&1 | tail -5 | tee -a "$summary"
+  leg --resume --lr "$lr" --max-minutes "$minutes"
 else
   # Only the teacher's E_L features are used: the published LongModule with
   # a random ShortModule, made without a step.
   "$train_bin" train --run "$work/vmteacher" --preset lite --init-long "$vm" --long freeze \
-    --steps 0 --meshes "$meshes" --cache "$work/cache" --no-final-validation >/dev/null 2>>"$summary" ||
+    --steps 0 "${data[@]}" >/dev/null 2>>"$summary" ||
     say "the teacher could not be made"
   teacher=$work/vmteacher/$(cat "$work/vmteacher/latest")/model.bpk
   first=$(awk "BEGIN { print $minutes * 3 / 4 }")
   rest=$(awk "BEGIN { print $minutes / 4 }")
   rm -rf "$run"
-  "$train_bin" train --run "$run" --teacher "$teacher" --long-rank 32 --long-k3 8 \
+  leg --teacher "$teacher" --long-rank 32 --long-k3 8 \
     --short-rank 32 --short-k3 16 --short-decoder-k 16 ${NOISE_RANGE:+--noise-range "$NOISE_RANGE"} \
-    --batch "$batch" --patch-size "$patch" --lr "$lr" --seed "$seed" --max-minutes "$first" \
-    --checkpoint-minutes 2 "${fixed[@]}" 2>&1 | tail -5 | tee -a "$summary"
-  "$train_bin" train --run "$run" --resume --lr "$(awk "BEGIN { print $lr / 10 }")" --max-minutes "$rest" \
-    --checkpoint-minutes 2 "${fixed[@]}" 2>&1 | tail -3 | tee -a "$summary"
+    --batch "$batch" --patch-size "$patch" --lr "$lr" --seed "$seed" --max-minutes "$first"
+  leg --resume --lr "$(awk "BEGIN { print $lr / 10 }")" --max-minutes "$rest"
 fi
 
 if [[ -f $run/latest ]]; then
