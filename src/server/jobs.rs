@@ -230,7 +230,8 @@ impl Jobs {
         if used + declared_len.unwrap_or(0) > quota {
             return Err(full(used));
         }
-        let id = super::new_job_id();
+        let id = super::new_job_id()
+            .map_err(|e| ServiceError::Internal(format!("job id from the OS generator: {e}")))?;
         let dir = self.dir(&id);
         tokio::fs::create_dir_all(&dir)
             .await

@@ -106,14 +106,14 @@ static REQUEST_COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// A process-unique request id.
 /// A job id: unique across restarts (time-based), unlike request ids.
-pub fn new_job_id() -> String {
-    let nanos = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0, |d| d.as_nanos());
-    format!(
-        "{nanos:x}{:04x}",
-        REQUEST_COUNTER.fetch_add(1, Ordering::Relaxed) & 0xffff
-    )
+/// A job's id: 128 random bits from the operating system's generator, as 32
+/// hex digits. The id is the job's capability — whoever knows it can read
+/// the result — so nothing in it follows from the clock, the order of
+/// submissions or another job's id.
+pub fn new_job_id() -> Result<String, getrandom::Error> {
+    let mut bits = [0u8; 16];
+    getrandom::fill(&mut bits)?;
+    Ok(bits.iter().map(|b| format!("{b:02x}")).collect())
 }
 
 pub fn new_request_id() -> String {
@@ -297,5 +297,39 @@ async fn shutdown_signal() {
     tokio::select! {
         _ = ctrl_c => {},
         _ = terminate => {},
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::new_job_id;
+
+    #[test]
+    fn job_ids_are_128_random_bits_unique_and_unordered() {
+        let ids: Vec<String> = (0..2000).map(|_| new_job_id().unwrap()).collect();
+        for id in &ids {
+            assert_eq!(id.len(), 32, "{id}");
+            assert!(
+                id.bytes()
+                    .all(|b| b.is_ascii_hexdigit() && !b.is_ascii_uppercase())
+            );
+        }
+        let mut unique = ids.clone();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), ids.len());
+        // Not ordered by creation: about half of consecutive pairs rise.
+        let rising = ids.windows(2).filter(|w| w[0] < w[1]).count();
+        assert!((800..1200).contains(&rising), "{rising}");
+        // No shared prefix from a clock or a counter: every hex digit takes
+        // many values at every position over the ids.
+        for position in 0..32 {
+            let mut seen = [false; 16];
+            for id in &ids {
+                let digit = (id.as_bytes()[position] as char).to_digit(16).unwrap();
+                seen[digit as usize] = true;
+            }
+            assert!(seen.iter().all(|&s| s), "position {position}");
+        }
     }
 }

@@ -72,17 +72,25 @@ impl Ord for Weighted {
 
 /// Exactly `n` well-spaced points on the surface (Poisson-disk-like).
 ///
-/// Draws 5·n uniform candidates, gives each a weight from its neighbours
-/// within 2·r_max (r_max the densest-packing radius for n points on the
-/// surface area, √(A / (2√3·n))), and removes the heaviest one at a time,
-/// updating its neighbours, until n remain. Cost O(n log n).
+/// Draws 5·n uniform candidates and keeps `n` of them by [`eliminate_to`].
 pub fn sample_blue_noise(mesh: &TriangleMesh, n: usize, seed: u64) -> Vec<[f64; 3]> {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let candidates = sample_uniform_with(mesh, n * CANDIDATES_PER_POINT, &mut rng);
+    let area: f64 = mesh.triangle_areas().iter().sum();
+    eliminate_to(candidates, n, area)
+}
+
+/// Keeps `n` well-spaced points of `candidates`, uniform samples of a
+/// surface of `area` (about 5·n of them; any surface, not only a mesh's).
+///
+/// Gives each candidate a weight from its neighbours within 2·r_max (r_max
+/// the densest-packing radius for n points on the surface area,
+/// √(A / (2√3·n))), and removes the heaviest one at a time, updating its
+/// neighbours, until n remain. Cost O(n log n).
+pub fn eliminate_to(candidates: Vec<[f64; 3]>, n: usize, area: f64) -> Vec<[f64; 3]> {
     if candidates.len() <= n {
         return candidates;
     }
-    let area: f64 = mesh.triangle_areas().iter().sum();
     let r_max = (area / (2.0 * 3f64.sqrt() * n as f64)).sqrt();
     let reach = 2.0 * r_max;
     let weight = |d2: f64| (1.0 - d2.sqrt() / reach).max(0.0).powi(WEIGHT_EXPONENT);

@@ -23,7 +23,7 @@ use hybridpf_model::{HybridPf, HybridPfConfig};
 
 use thiserror::Error;
 
-use crate::step::ShortLoss;
+use crate::step::{Assignment, ShortLoss};
 
 #[derive(Debug, Error)]
 pub enum CheckpointError {
@@ -61,6 +61,12 @@ pub struct RunConfig {
     /// The training patches' noise (runs from before the option: σ_H).
     #[serde(default)]
     pub noise: crate::data::NoiseLevels,
+    /// Procedural shapes trained on beside the meshes.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub procedural: Option<crate::data::ProceduralShapes>,
+    /// How the EMD loss matches (runs from before the option: exact).
+    #[serde(default = "Assignment::before_the_choice")]
+    pub assignment: Assignment,
     pub train_meshes: Vec<String>,
     pub validation_meshes: Vec<String>,
     /// A distillation's teacher (`--teacher`): E_L's first two layers and
@@ -307,6 +313,8 @@ mod tests {
             distill: None,
             seed: 1,
             noise: Default::default(),
+            assignment: Assignment::Exact,
+            procedural: None,
             train_meshes: vec![],
             validation_meshes: vec![],
             lr_changes: vec![],

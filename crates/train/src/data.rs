@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 
 use hybridpf_pointcloud::TriangleMesh;
 use hybridpf_pointcloud::UnitSphere;
+use hybridpf_pointcloud::noise::{NoiseKind, noise_vector};
 use hybridpf_pointcloud::sampling::sample_blue_noise;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -54,6 +55,36 @@ pub enum NoiseLevels {
     /// one σ treats every cloud as that noisy (it pulls the two sides of
     /// thin parts together at 0.5 %, where 2 % noise would hide them).
     LogUniform { min: f32, max: f32 },
+    /// The regime users have: a share `clean` of the patches without noise
+    /// (the network learns to leave a clean surface alone), the rest at σ
+    /// log-uniform in [min, max] of one kind per patch, drawn from Gaussian,
+    /// uniform (in the ball of radius σ) and Laplace as the field defines
+    /// them ([`NoiseKind`]), and a share `graded` of those with a level that
+    /// changes across the patch (scanners' noise grows with range and
+    /// incidence).
+    Mixed {
+        clean: f32,
+        min: f32,
+        max: f32,
+        graded: f32,
+    },
+}
+
+/// The kinds of noise a [`NoiseLevels::Mixed`] patch is drawn with.
+const MIXED_KINDS: [NoiseKind; 3] = [NoiseKind::Gaussian, NoiseKind::Uniform, NoiseKind::Laplace];
+
+/// A graded patch's level doubles every this distance (unit-sphere radii,
+/// about a training patch's radius at 10K points) along its direction,
+/// times a factor in [0, 1] drawn per patch.
+const GRADED_DOUBLING: f32 = 0.1;
+
+/// One patch's noise, drawn from [`NoiseLevels`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct PatchNoise {
+    sigma: f32,
+    kind: NoiseKind,
+    /// σ(p) = σ · 2^(g · (p − seed)): the gradient g (per unit length), or zero.
+    gradient: [f32; 3],
 }
 
 impl Default for NoiseLevels {
@@ -62,13 +93,77 @@ impl Default for NoiseLevels {
     }
 }
 
+fn log_uniform(min: f32, max: f32, rng: &mut ChaCha8Rng) -> f32 {
+    (min.ln() + rng.random::<f32>() * (max.ln() - min.ln())).exp()
+}
+
 impl NoiseLevels {
+    /// One σ for the old kinds (Gaussian, constant over the patch): their
+    /// random stream is kept as it was, so older runs resume on their data.
     fn draw(&self, rng: &mut ChaCha8Rng) -> f32 {
         match *self {
             NoiseLevels::Fixed(sigma) => sigma,
+            NoiseLevels::LogUniform { min, max } => log_uniform(min, max, rng),
+            NoiseLevels::Mixed { .. } => unreachable!("mixed noise is drawn per patch"),
+        }
+    }
+
+    fn draw_mixed(&self, rng: &mut ChaCha8Rng) -> Option<PatchNoise> {
+        let NoiseLevels::Mixed {
+            clean,
+            min,
+            max,
+            graded,
+        } = *self
+        else {
+            return None;
+        };
+        let mut noise = PatchNoise {
+            sigma: 0.0,
+            kind: NoiseKind::Gaussian,
+            gradient: [0.0; 3],
+        };
+        if rng.random::<f32>() < clean {
+            return Some(noise);
+        }
+        noise.sigma = log_uniform(min, max, rng);
+        noise.kind = MIXED_KINDS[rng.random_range(0..MIXED_KINDS.len())];
+        if rng.random::<f32>() < graded {
+            let direction = random_unit(rng);
+            let rate = rng.random::<f32>() / GRADED_DOUBLING;
+            noise.gradient = direction.map(|d| d * rate);
+        }
+        Some(noise)
+    }
+
+    /// What a model record says of its training noise.
+    pub fn describe(&self) -> String {
+        match *self {
+            NoiseLevels::Fixed(s) => format!("noise σ = {s}"),
             NoiseLevels::LogUniform { min, max } => {
-                (min.ln() + rng.random::<f32>() * (max.ln() - min.ln())).exp()
+                format!("noise σ log-uniform in [{min}, {max}] per patch")
             }
+            NoiseLevels::Mixed {
+                clean,
+                min,
+                max,
+                graded,
+            } => format!(
+                "{:.0} % of patches clean, the rest Gaussian, uniform or Laplace noise at σ \
+                 log-uniform in [{min}, {max}], {:.0} % of those graded across the patch",
+                clean * 100.0,
+                graded * 100.0
+            ),
+        }
+    }
+}
+
+fn random_unit(rng: &mut ChaCha8Rng) -> [f32; 3] {
+    loop {
+        let v: [f32; 3] = [0, 1, 2].map(|_| rng.random_range(-1.0f32..1.0));
+        let norm = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        if norm > 1e-3 && norm <= 1.0 {
+            return v.map(|c| c / norm);
         }
     }
 }
@@ -142,7 +237,25 @@ pub fn load_mesh(file: &MeshFile) -> Result<TriangleMesh, DataError> {
 /// A blue-noise sample of `mesh` with `n` points in the mesh's own coordinates,
 /// read from `cache` or made and written there.
 pub fn cached_sample(cache: &Path, file: &MeshFile, n: usize) -> Result<Vec<[f64; 3]>, DataError> {
-    let path = cache.join(format!("{}-{n}-{SAMPLE_SEED:x}.xyz64", file.name));
+    cached(
+        cache,
+        &format!("{}-{n}-{SAMPLE_SEED:x}", file.name),
+        n,
+        || {
+            let mesh = load_mesh(file)?;
+            Ok(sample_blue_noise(&mesh, n, SAMPLE_SEED ^ n as u64))
+        },
+    )
+}
+
+/// `n` points read from `cache/KEY.xyz64`, or made by `make` and written there.
+fn cached(
+    cache: &Path,
+    key: &str,
+    n: usize,
+    make: impl FnOnce() -> Result<Vec<[f64; 3]>, DataError>,
+) -> Result<Vec<[f64; 3]>, DataError> {
+    let path = cache.join(format!("{key}.xyz64"));
     let err = |message: String| DataError::Cache {
         path: path.clone(),
         message,
@@ -158,8 +271,7 @@ pub fn cached_sample(cache: &Path, file: &MeshFile, n: usize) -> Result<Vec<[f64
                 .collect());
         }
     }
-    let mesh = load_mesh(file)?;
-    let points = sample_blue_noise(&mesh, n, SAMPLE_SEED ^ n as u64);
+    let points = make()?;
     std::fs::create_dir_all(cache).map_err(|e| err(e.to_string()))?;
     let bytes: Vec<u8> = points
         .iter()
@@ -176,6 +288,16 @@ pub fn cached_sample(cache: &Path, file: &MeshFile, n: usize) -> Result<Vec<[f64
 pub struct TrainingShape {
     pub name: String,
     pub clouds: Vec<Vec<[f32; 3]>>,
+    /// Made by [`crate::procedural`], not read from a mesh.
+    pub procedural: bool,
+}
+
+fn on_unit_sphere(points: &[[f64; 3]]) -> Vec<[f32; 3]> {
+    let sphere = UnitSphere::of(points).expect("a sample has points");
+    points
+        .iter()
+        .map(|p| sphere.apply(p).map(|c| c as f32))
+        .collect()
 }
 
 /// Loads (sampling on first use) every training shape at every resolution, in parallel.
@@ -188,18 +310,52 @@ pub fn load_training_shapes(
         .map(|file| {
             let clouds = RESOLUTIONS
                 .iter()
-                .map(|&n| {
-                    let points = cached_sample(cache, file, n)?;
-                    let sphere = UnitSphere::of(&points).expect("a sample has points");
-                    Ok(points
-                        .iter()
-                        .map(|p| sphere.apply(p).map(|c| c as f32))
-                        .collect())
-                })
+                .map(|&n| Ok(on_unit_sphere(&cached_sample(cache, file, n)?)))
                 .collect::<Result<Vec<_>, DataError>>()?;
             Ok(TrainingShape {
                 name: file.name.clone(),
                 clouds,
+                procedural: false,
+            })
+        })
+        .collect()
+}
+
+/// Procedural shapes beside the meshes (`--procedural`): how many, from
+/// which pool; they give [`PROCEDURAL_SHARE`] of the patches.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct ProceduralShapes {
+    pub count: usize,
+    pub seed: u64,
+}
+
+/// Version of the procedural generators in cache keys: bump it when a
+/// generator changes, so that no stale cloud is read.
+const PROCEDURAL_VERSION: u32 = 1;
+
+/// The procedural pool's shapes at every resolution (cached like the meshes').
+pub fn load_procedural_shapes(
+    cache: &Path,
+    pool: &ProceduralShapes,
+) -> Result<Vec<TrainingShape>, DataError> {
+    (0..pool.count)
+        .into_par_iter()
+        .map(|index| {
+            let (name, csg) = crate::procedural::pool_shape(index, pool.seed);
+            let clouds = RESOLUTIONS
+                .iter()
+                .map(|&n| {
+                    let key = format!("{name}-{:x}-v{PROCEDURAL_VERSION}-{n}", pool.seed);
+                    let points = cached(cache, &key, n, || {
+                        Ok(csg.sample_blue_noise(n, SAMPLE_SEED ^ n as u64))
+                    })?;
+                    Ok(on_unit_sphere(&points))
+                })
+                .collect::<Result<Vec<_>, DataError>>()?;
+            Ok(TrainingShape {
+                name,
+                clouds,
+                procedural: true,
             })
         })
         .collect()
@@ -264,23 +420,32 @@ fn draw_patch(
     noise: NoiseLevels,
     rng: &mut ChaCha8Rng,
 ) -> [Vec<f32>; 3] {
-    let shape = &shapes[rng.random_range(0..shapes.len())];
+    let shape = pick_shape(shapes, rng);
     let clean = &shape.clouds[rng.random_range(0..shape.clouds.len())];
     let n = clean.len();
     let k = patch_size.min(n);
-    let sigma = noise.draw(rng);
-    let noisy: Vec<[f32; 3]> = clean
-        .iter()
-        .map(|p| {
-            let e: [f32; 3] = [
-                rng.sample(StandardNormal),
-                rng.sample(StandardNormal),
-                rng.sample(StandardNormal),
-            ];
-            [0, 1, 2].map(|a| p[a] + sigma * e[a])
-        })
-        .collect();
-    let seed = rng.random_range(0..n);
+    let (noisy, seed) = match noise.draw_mixed(rng) {
+        Some(patch) => {
+            // The seed first: a graded level is centred on it.
+            let seed = rng.random_range(0..n);
+            (mixed_noise(clean, clean[seed], patch, rng), seed)
+        }
+        None => {
+            let sigma = noise.draw(rng);
+            let noisy: Vec<[f32; 3]> = clean
+                .iter()
+                .map(|p| {
+                    let e: [f32; 3] = [
+                        rng.sample(StandardNormal),
+                        rng.sample(StandardNormal),
+                        rng.sample(StandardNormal),
+                    ];
+                    [0, 1, 2].map(|a| p[a] + sigma * e[a])
+                })
+                .collect();
+            (noisy, rng.random_range(0..n))
+        }
+    };
     let s = noisy[seed];
     let mut order: Vec<(f32, u32)> = noisy
         .iter()
@@ -319,6 +484,52 @@ fn draw_patch(
         out[2].extend(xt);
     }
     out
+}
+
+/// The procedural shapes' share of patches when a run mixes both kinds
+/// (the rest from the meshes; a draw only then, so older runs keep their stream).
+pub const PROCEDURAL_SHARE: f32 = 0.5;
+
+fn pick_shape<'a>(shapes: &'a [TrainingShape], rng: &mut ChaCha8Rng) -> &'a TrainingShape {
+    let procedural = shapes.iter().filter(|s| s.procedural).count();
+    if procedural == 0 || procedural == shapes.len() {
+        return &shapes[rng.random_range(0..shapes.len())];
+    }
+    let want = rng.random::<f32>() < PROCEDURAL_SHARE;
+    let count = if want {
+        procedural
+    } else {
+        shapes.len() - procedural
+    };
+    let nth = rng.random_range(0..count);
+    shapes
+        .iter()
+        .filter(|s| s.procedural == want)
+        .nth(nth)
+        .expect("within the count")
+}
+
+/// The cloud with one patch's noise: σ(p) = σ · 2^(g · (p − centre)),
+/// capped at 4σ so that a steep gradient far from the patch stays bounded.
+fn mixed_noise(
+    clean: &[[f32; 3]],
+    centre: [f32; 3],
+    noise: PatchNoise,
+    rng: &mut ChaCha8Rng,
+) -> Vec<[f32; 3]> {
+    if noise.sigma == 0.0 {
+        return clean.to_vec();
+    }
+    let g = noise.gradient;
+    clean
+        .iter()
+        .map(|p| {
+            let exponent: f32 = (0..3).map(|a| g[a] * (p[a] - centre[a])).sum();
+            let sigma = noise.sigma * exponent.min(2.0).exp2();
+            let e = noise_vector(noise.kind, sigma as f64, rng);
+            [0, 1, 2].map(|a| p[a] + e[a] as f32)
+        })
+        .collect()
 }
 
 /// R = Rz·Ry·Rx, each angle uniform in [−π, π).
@@ -364,6 +575,7 @@ mod tests {
         TrainingShape {
             name: "grid".into(),
             clouds: vec![cloud],
+            procedural: false,
         }
     }
 
@@ -454,6 +666,134 @@ mod tests {
             serde_json::from_str::<NoiseLevels>(&serde_json::to_string(&noise).unwrap()).unwrap(),
             noise
         );
+    }
+
+    /// Per patch, the RMS offset of noisy from clean points.
+    fn patch_rms(b: &Batch, p: usize) -> f32 {
+        let r = p * b.patch_size * 3..(p + 1) * b.patch_size * 3;
+        let ms: f32 = b.noisy[r.clone()]
+            .iter()
+            .zip(&b.clean[r])
+            .map(|(a, c)| (a - c).powi(2))
+            .sum::<f32>()
+            / (b.patch_size * 3) as f32;
+        ms.sqrt()
+    }
+
+    #[test]
+    fn mixed_noise_has_clean_patches_every_kind_and_graded_levels() {
+        let shapes = vec![grid_shape()];
+        let noise = NoiseLevels::Mixed {
+            clean: 0.2,
+            min: 0.001,
+            max: 0.03,
+            graded: 0.5,
+        };
+        let b = draw_batch(&shapes, 200, 200, noise, 4, 0);
+        assert_eq!(b, draw_batch(&shapes, 200, 200, noise, 4, 0));
+        let levels: Vec<f32> = (0..200).map(|p| patch_rms(&b, p)).collect();
+        let clean = levels.iter().filter(|&&l| l == 0.0).count();
+        // About a fifth clean (binomial: 40 ± 6).
+        assert!((20..=60).contains(&clean), "{clean}");
+        // A clean patch's x_t is its clean points, whatever t (to rounding).
+        let p = levels.iter().position(|&l| l == 0.0).unwrap();
+        let r = p * 600..(p + 1) * 600;
+        assert!(
+            b.interpolated[r.clone()]
+                .iter()
+                .zip(&b.clean[r])
+                .all(|(a, c)| (a - c).abs() < 1e-6)
+        );
+        // The rest spread over the range: well below 0.5 % and above 1.5 %.
+        let noisy: Vec<f32> = levels.iter().copied().filter(|&l| l > 0.0).collect();
+        assert!(noisy.iter().any(|&l| l < 0.002), "{noisy:?}");
+        assert!(noisy.iter().any(|&l| l > 0.015), "{noisy:?}");
+        // Every point of a noisy patch moved, none by more than a bounded
+        // number of σ_max (graded levels are capped at 4σ; Laplace tails).
+        for (p, _) in levels.iter().enumerate().filter(|(_, l)| **l > 0.0) {
+            let r = p * 600..(p + 1) * 600;
+            let worst = b.noisy[r.clone()]
+                .iter()
+                .zip(&b.clean[r])
+                .map(|(a, c)| (a - c).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 2.5, "{worst}");
+        }
+        assert_eq!(
+            serde_json::from_str::<NoiseLevels>(&serde_json::to_string(&noise).unwrap()).unwrap(),
+            noise
+        );
+    }
+
+    #[test]
+    fn graded_noise_grows_along_its_direction() {
+        let clean: Vec<[f32; 3]> = (0..20_000)
+            .map(|i| {
+                [
+                    (i % 200) as f32 / 100.0 - 1.0,
+                    (i / 200) as f32 / 100.0 - 0.5,
+                    0.0,
+                ]
+            })
+            .collect();
+        let noise = PatchNoise {
+            sigma: 0.01,
+            kind: NoiseKind::Gaussian,
+            gradient: [1.0 / GRADED_DOUBLING, 0.0, 0.0],
+        };
+        let mut rng = ChaCha8Rng::seed_from_u64(5);
+        let noisy = mixed_noise(&clean, [0.0; 3], noise, &mut rng);
+        let rms_near = |x0: f32| {
+            let (sum, count) = clean
+                .iter()
+                .zip(&noisy)
+                .filter(|(c, _)| (c[0] - x0).abs() < 0.02)
+                .fold((0.0f32, 0usize), |(s, n), (c, p)| {
+                    (
+                        s + (0..3).map(|a| (p[a] - c[a]).powi(2)).sum::<f32>() / 3.0,
+                        n + 1,
+                    )
+                });
+            (sum / count as f32).sqrt()
+        };
+        // σ at the centre, doubled one doubling distance on, halved one back,
+        // capped at 4σ far out.
+        assert!(
+            (rms_near(0.0) / 0.01 - 1.0).abs() < 0.1,
+            "{}",
+            rms_near(0.0)
+        );
+        assert!(
+            (rms_near(0.1) / 0.02 - 1.0).abs() < 0.1,
+            "{}",
+            rms_near(0.1)
+        );
+        assert!(
+            (rms_near(-0.1) / 0.005 - 1.0).abs() < 0.1,
+            "{}",
+            rms_near(-0.1)
+        );
+        assert!(
+            (rms_near(0.9) / 0.04 - 1.0).abs() < 0.1,
+            "{}",
+            rms_near(0.9)
+        );
+    }
+
+    #[test]
+    fn procedural_shapes_take_half_the_patches() {
+        let mut shapes = vec![grid_shape()];
+        for i in 0..5 {
+            let mut s = grid_shape();
+            s.name = format!("proc-{i}");
+            s.procedural = true;
+            shapes.push(s);
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(6);
+        let picked = (0..2000)
+            .filter(|_| pick_shape(&shapes, &mut rng).procedural)
+            .count();
+        assert!((900..=1100).contains(&picked), "{picked}");
     }
 
     #[test]

@@ -23,10 +23,15 @@ pub fn assignment(a: &[[f32; 3]], b: &[[f32; 3]]) -> Vec<usize> {
 }
 
 /// The EMD itself: the mean matched distance of the optimal bijection.
+#[cfg(test)]
 pub fn distance(a: &[[f32; 3]], b: &[[f32; 3]]) -> f64 {
-    let matching = assignment(a, b);
+    mean_matched_distance(a, b, &assignment(a, b))
+}
+
+/// Mean of ‖a_i − b_matching[i]‖ (in f64).
+pub fn mean_matched_distance(a: &[[f32; 3]], b: &[[f32; 3]], matching: &[usize]) -> f64 {
     a.iter()
-        .zip(&matching)
+        .zip(matching)
         .map(|(p, &j)| {
             (0..3)
                 .map(|k| (p[k] as f64 - b[j][k] as f64).powi(2))
@@ -166,21 +171,6 @@ mod tests {
     use proptest::prelude::*;
     use rand::{Rng, SeedableRng};
     use rand_chacha::ChaCha8Rng;
-
-    /// Mean matched distance for an assignment.
-    fn mean_matched_distance(a: &[[f32; 3]], b: &[[f32; 3]], matching: &[usize]) -> f64 {
-        let sum: f64 = a
-            .iter()
-            .zip(matching)
-            .map(|(p, &j)| {
-                (0..3)
-                    .map(|k| (p[k] as f64 - b[j][k] as f64).powi(2))
-                    .sum::<f64>()
-                    .sqrt()
-            })
-            .sum();
-        sum / a.len().max(1) as f64
-    }
 
     fn is_permutation(m: &[usize]) -> bool {
         let mut seen = vec![false; m.len()];

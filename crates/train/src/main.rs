@@ -1,9 +1,11 @@
 //! `hybridpf-train`: trains HybridPF (model-spec §3) and validates it with the
 //! service's own pipeline. Runs checkpoint and resume, so training spans sessions.
 
+mod auction;
 mod checkpoint;
 mod data;
 mod emd;
+mod procedural;
 mod step;
 mod train;
 mod validate;

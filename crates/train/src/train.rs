@@ -18,9 +18,10 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::checkpoint::{Distill, Run, RunConfig, RunState};
 use crate::data::{self, Batch, TrainingShape};
-use crate::step::{LossOptions, ShortLoss, StepStats, Teacher, train_step};
+use crate::step::{Assignment, LossOptions, ShortLoss, StepStats, Teacher, train_step};
 use crate::validate::{self, ValidationResult};
 use crate::{Backend, DataArgs, ValidationArgs};
+use crate::{auction, emd};
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum LongMode {
@@ -57,6 +58,9 @@ pub struct TrainArgs {
     /// ShortModule loss: exact EMD (HybridPF) or index-paired L2 (HybridPFv2).
     #[arg(long, value_enum, default_value_t = ShortLoss::Emd)]
     pub loss: ShortLoss,
+    /// How the EMD loss finds its matching (fixed when the run starts).
+    #[arg(long, value_enum, default_value_t = Assignment::Auction)]
+    pub assignment: Assignment,
     /// λ in L_H = λ·L_S + L_L.
     #[arg(long, default_value_t = 10.0)]
     pub lambda: f32,
@@ -97,8 +101,23 @@ pub struct TrainArgs {
     pub seed: u64,
     /// Draw each training patch's noise level log-uniformly from MIN to MAX
     /// (e.g. `0.005,0.03`) instead of σ_H = 0.02.
-    #[arg(long, value_delimiter = ',')]
+    #[arg(long, value_delimiter = ',', conflicts_with = "noise_mix")]
     pub noise_range: Option<Vec<f32>>,
+    /// The regime of real scans, `CLEAN,MIN,MAX,GRADED` (e.g.
+    /// `0.1,0.001,0.035,0.25`): a share CLEAN of the patches without noise,
+    /// the rest at σ log-uniform in [MIN, MAX] of Gaussian, uniform or
+    /// Laplace noise (one kind per patch), and a share GRADED of those with
+    /// a level that grows across the patch.
+    #[arg(long, value_delimiter = ',')]
+    pub noise_mix: Option<Vec<f32>>,
+    /// Train on this many procedural shapes beside the meshes (cavities,
+    /// drilled blocks, thin walls, fins, rotors, studded surfaces, CAD
+    /// unions; `procedural.rs`), half of the patches from them (0: meshes only).
+    #[arg(long, default_value_t = 0)]
+    pub procedural: usize,
+    /// Seed of the procedural pool (its shapes are never the validation's).
+    #[arg(long, default_value_t = 0x5ea_90001)]
+    pub procedural_seed: u64,
     /// Total steps of the run (all sessions).
     #[arg(long, default_value_t = 600_000)]
     pub steps: u64,
@@ -256,6 +275,35 @@ fn describe_cheap_layers(config: &HybridPfConfig) -> String {
     parts.join(", ")
 }
 
+/// The training patches' noise from `--noise-range` or `--noise-mix` (σ_H without either).
+fn noise_levels(args: &TrainArgs) -> Result<data::NoiseLevels, String> {
+    match (args.noise_range.as_deref(), args.noise_mix.as_deref()) {
+        (None, None) => Ok(data::NoiseLevels::default()),
+        (Some(&[min, max]), None) if min > 0.0 && max >= min => {
+            Ok(data::NoiseLevels::LogUniform { min, max })
+        }
+        (Some(_), None) => Err("--noise-range takes MIN,MAX with 0 < MIN ≤ MAX".into()),
+        (None, Some(&[clean, min, max, graded]))
+            if (0.0..=1.0).contains(&clean)
+                && (0.0..=1.0).contains(&graded)
+                && min > 0.0
+                && max >= min =>
+        {
+            Ok(data::NoiseLevels::Mixed {
+                clean,
+                min,
+                max,
+                graded,
+            })
+        }
+        (None, Some(_)) => Err(
+            "--noise-mix takes CLEAN,MIN,MAX,GRADED: shares CLEAN and GRADED in [0, 1], 0 < MIN ≤ MAX"
+                .into(),
+        ),
+        (Some(_), Some(_)) => Err("give --noise-range or --noise-mix, not both".into()),
+    }
+}
+
 /// Batches `first..` on a thread of their own, two ahead of the trainer.
 fn spawn_producer(
     shapes: Arc<Vec<TrainingShape>>,
@@ -322,6 +370,9 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 args.run.display()
             ));
         }
+        // Fresh layers are drawn from the backend's generator: seeded, so a
+        // run is a function of its arguments (and a resumed one matches it).
+        device.seed(args.seed);
         let (model_config, model) = match &args.teacher {
             Some(teacher) => {
                 if args.init_long.is_some() {
@@ -357,13 +408,12 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 weight: args.distill_weight,
             }),
             seed: args.seed,
-            noise: match args.noise_range.as_deref() {
-                None => data::NoiseLevels::default(),
-                Some(&[min, max]) if min > 0.0 && max >= min => {
-                    data::NoiseLevels::LogUniform { min, max }
-                }
-                Some(_) => return Err("--noise-range takes MIN,MAX with 0 < MIN ≤ MAX".into()),
-            },
+            noise: noise_levels(&args)?,
+            assignment: args.assignment,
+            procedural: (args.procedural > 0).then_some(data::ProceduralShapes {
+                count: args.procedural,
+                seed: args.procedural_seed,
+            }),
             train_meshes: train_meshes.iter().map(|m| m.name.clone()).collect(),
             validation_meshes: held_out.iter().map(|m| m.name.clone()).collect(),
             lr_changes: Vec::new(),
@@ -385,11 +435,14 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 config.loss,
                 config.lambda,
                 config.lr_description(),
-                match config.noise {
-                    data::NoiseLevels::Fixed(s) => format!("noise σ = {s}"),
-                    data::NoiseLevels::LogUniform { min, max } => {
-                        format!("noise σ log-uniform in [{min}, {max}] per patch")
-                    }
+                match &config.procedural {
+                    Some(pool) => format!(
+                        "{}; {} procedural shapes (pool {:#x}) beside the meshes",
+                        config.noise.describe(),
+                        pool.count,
+                        pool.seed
+                    ),
+                    None => config.noise.describe(),
                 },
                 match &config.distill {
                     Some(d) => format!(
@@ -413,9 +466,14 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
     };
 
     let data_started = Instant::now();
-    let shapes = Arc::new(
-        data::load_training_shapes(&args.data.cache, &train_meshes).map_err(|e| e.to_string())?,
-    );
+    let mut shapes =
+        data::load_training_shapes(&args.data.cache, &train_meshes).map_err(|e| e.to_string())?;
+    if let Some(pool) = &config.procedural {
+        shapes.extend(
+            data::load_procedural_shapes(&args.data.cache, pool).map_err(|e| e.to_string())?,
+        );
+    }
+    let shapes = Arc::new(shapes);
     eprintln!(
         "{} training shapes × {} resolutions loaded in {:.1} s ({}); validation on {}",
         shapes.len(),
@@ -442,6 +500,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
     );
     let options = LossOptions {
         short: config.loss,
+        assignment: config.assignment,
         lambda: config.lambda,
         train_long: config.train_long,
     };
@@ -497,6 +556,8 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
     };
 
     let mut reason = "the step target was reached";
+    // The input's EMD is matched on logged steps only (a second matching).
+    let mut last_input_emd = f64::NAN;
     while state.step < args.steps {
         if stop.load(Ordering::Relaxed) {
             reason = "a signal asked to stop";
@@ -514,6 +575,10 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         data_wait += wait;
         data_made += made;
         let step_started = Instant::now();
+        // Dropout (D_L's, when the LongModule trains) draws from the
+        // backend's generator: seeded per step, so that a resumed run takes
+        // the same steps as an unbroken one.
+        device.seed(step_seed(config.seed, state.step));
         let (next, stats) = train_step(
             model,
             &mut optimizer,
@@ -522,6 +587,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             options,
             teacher.as_ref(),
             state.step,
+            (state.step + 1) % args.log_every.max(1) == 0,
             &device,
         );
         model = next;
@@ -532,6 +598,9 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 "the loss became {} at step {}",
                 stats.loss, state.step
             ));
+        }
+        if let Some(input) = stats.input_emd {
+            last_input_emd = input;
         }
         window.push(stats);
         bar.set_position(state.step);
@@ -544,7 +613,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             "loss {:.4} (short {:.4} of {:.4}, long {:.4}, distil {:.4}) {:.2} steps/s, stops in {}",
             stats.loss,
             stats.short_loss,
-            stats.input_emd,
+            last_input_emd,
             stats.long_loss,
             stats.distill_loss,
             1.0 / step_started.elapsed().as_secs_f64(),
@@ -558,11 +627,12 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 "lr": config.lr_at(state.step.saturating_sub(1)),
                 "loss": mean(&|s| s.loss),
                 "short_loss": mean(&|s| s.short_loss),
-                "input_emd": mean(&|s| s.input_emd),
+                "input_emd": window.iter().filter_map(|s| s.input_emd).last(),
                 "long_loss": mean(&|s| s.long_loss),
                 "distill_loss": mean(&|s| s.distill_loss),
                 "forward_ms": mean(&|s| s.forward.as_secs_f64() * 1e3),
                 "emd_ms": mean(&|s| s.emd.as_secs_f64() * 1e3),
+                "teacher_ms": mean(&|s| s.teacher.as_secs_f64() * 1e3),
                 "backward_ms": mean(&|s| s.backward.as_secs_f64() * 1e3),
                 "data_made_ms": data_made.as_secs_f64() * 1e3 / n,
                 "data_wait_ms": data_wait.as_secs_f64() * 1e3 / n,
@@ -600,6 +670,11 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
     Ok(())
 }
 
+/// The backend generator's seed for step `step` of a run seeded `seed`.
+fn step_seed(seed: u64, step: u64) -> u64 {
+    seed.wrapping_mul(0x9e37_79b9_7f4a_7c15) ^ step.wrapping_mul(0xbf58_476d_1ce4_e5b9)
+}
+
 fn human(seconds: f64) -> String {
     if !seconds.is_finite() {
         return "never".into();
@@ -621,10 +696,17 @@ pub struct MeasureArgs {
     pub steps: u64,
     #[arg(long, value_enum, default_value_t = ShortLoss::Emd)]
     pub loss: ShortLoss,
+    #[arg(long, value_enum, default_value_t = Assignment::Auction)]
+    pub assignment: Assignment,
     #[arg(long, value_enum, default_value_t = LongMode::Train)]
     pub long: LongMode,
     #[arg(long, value_enum, default_value_t = Backend::Cpu)]
     pub backend: Backend,
+    /// Time the shipped recipe instead of the presets: a distillation from
+    /// this teacher record to the shipped cheap layers (E_L's third layer
+    /// rank 32 on 8 neighbours, E_S's rank 32 on 16, D_S on 16).
+    #[arg(long)]
+    pub teacher: Option<PathBuf>,
     #[command(flatten)]
     pub data: DataArgs,
 }
@@ -636,17 +718,42 @@ pub fn measure(args: MeasureArgs) -> Result<(), String> {
     let shapes =
         data::load_training_shapes(&args.data.cache, &train_meshes).map_err(|e| e.to_string())?;
     println!(
-        "| preset | batch | data ms | forward ms | EMD ms | backward+Adam ms | step s | patches/s |"
+        "| preset | batch | data ms | forward ms | EMD ms | teacher ms | backward+Adam ms | step s | patches/s |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
-    for name in &args.presets {
-        let config = preset(name)?;
-        let mut model = initial_model(&config, None, args.long, &device)?;
+    println!("|---|---|---|---|---|---|---|---|---|");
+    let names = match &args.teacher {
+        Some(_) => vec!["distilled".to_string()],
+        None => args.presets.clone(),
+    };
+    for name in &names {
+        let (mut model, teacher) = match &args.teacher {
+            Some(path) => {
+                let layers = StudentLayers {
+                    long: CheapConv::new(Some(32), 8),
+                    short_rank: Some(32),
+                    short_k3: Some(16),
+                    short_decoder_k: Some(16),
+                };
+                let (_, student) = distilled_student(path, layers, &device)?;
+                let (teacher, _) = weights::load(path, &device.clone().inner())
+                    .map_err(|e| format!("teacher {}: {e}", path.display()))?;
+                let teacher = Teacher {
+                    model: teacher.valid(),
+                    weight: 1.0,
+                };
+                (student, Some(teacher))
+            }
+            None => {
+                let config = preset(name)?;
+                (initial_model(&config, None, args.long, &device)?, None)
+            }
+        };
         let mut optimizer = AdamConfig::new().init();
         let options = LossOptions {
             short: args.loss,
+            assignment: args.assignment,
             lambda: 10.0,
-            train_long: args.long == LongMode::Train,
+            train_long: args.teacher.is_none() && args.long == LongMode::Train,
         };
         let mut rows: Vec<(f64, StepStats, f64)> = Vec::new();
         for step in 0..=args.steps {
@@ -667,8 +774,9 @@ pub fn measure(args: MeasureArgs) -> Result<(), String> {
                 1e-4,
                 &batch,
                 options,
-                None,
+                teacher.as_ref(),
                 step,
+                false,
                 &device,
             );
             model = next;
@@ -683,15 +791,50 @@ pub fn measure(args: MeasureArgs) -> Result<(), String> {
         };
         let step_s = median(&|r| r.2);
         println!(
-            "| {name} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.2} | {:.2} |",
+            "| {name} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} | {:.2} | {:.2} |",
             args.batch,
             median(&|r| r.0),
             median(&|r| r.1.forward.as_secs_f64() * 1e3),
             median(&|r| r.1.emd.as_secs_f64() * 1e3),
+            median(&|r| r.1.teacher.as_secs_f64() * 1e3),
             median(&|r| r.1.backward.as_secs_f64() * 1e3),
             step_s,
             args.batch as f64 / step_s
         );
     }
+    if args.assignment == Assignment::Auction {
+        auction_gap(&shapes, args.batch);
+    }
     Ok(())
+}
+
+/// The auction's mean matched distance over the exact one's, on the
+/// matchings of x_t to x1 of training patches at σ from 0.1 to 3.5 %.
+fn auction_gap(shapes: &[TrainingShape], patches: usize) {
+    let noise = data::NoiseLevels::LogUniform {
+        min: 0.001,
+        max: 0.035,
+    };
+    let batch = data::draw_batch(shapes, patches.max(8), 1000, noise, 2, 0);
+    let points =
+        |v: &[f32]| -> Vec<[f32; 3]> { v.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect() };
+    let n = batch.patch_size * 3;
+    let gaps: Vec<f64> = (0..batch.patches)
+        .map(|p| {
+            let r = p * n..(p + 1) * n;
+            let (xt, x1) = (
+                points(&batch.interpolated[r.clone()]),
+                points(&batch.clean[r]),
+            );
+            let exact = emd::mean_matched_distance(&xt, &x1, &emd::assignment(&xt, &x1));
+            let (matching, _) = auction::assignment(&xt, &x1, auction::DEFAULT_TOLERANCE);
+            emd::mean_matched_distance(&xt, &x1, &matching) / exact - 1.0
+        })
+        .collect();
+    println!(
+        "auction against the exact assignment on {} patches (σ 0.1–3.5 %): mean distance +{:.4} % on average, +{:.4} % at worst",
+        gaps.len(),
+        100.0 * gaps.iter().sum::<f64>() / gaps.len() as f64,
+        100.0 * gaps.iter().copied().fold(0.0, f64::max)
+    );
 }

@@ -323,3 +323,107 @@ fn a_distillation_trains_cheaper_layers_from_a_teacher_and_resumes() {
     assert!(!refused.status.success());
     assert!(String::from_utf8_lossy(&refused.stderr).contains("--short-rank 1 to 128"));
 }
+
+/// What a run writes into its log for each step, without the timings.
+fn step_losses(dir: &Path) -> Vec<(u64, f64, f64)> {
+    log_lines(dir)
+        .iter()
+        .filter(|l| l.get("loss").is_some())
+        .map(|l| {
+            (
+                l["step"].as_u64().unwrap(),
+                l["loss"].as_f64().unwrap(),
+                l["short_loss"].as_f64().unwrap(),
+            )
+        })
+        .collect()
+}
+
+#[test]
+fn a_resumed_run_in_a_fresh_checkout_takes_the_same_steps_as_an_unbroken_one() {
+    // The regime of issue 29: mixed noise, procedural shapes, the auction.
+    let options = [
+        "--noise-mix",
+        "0.2,0.001,0.035,0.5",
+        "--procedural",
+        "2",
+        "--assignment",
+        "auction",
+        "--seed",
+        "5",
+        "--no-final-validation",
+    ];
+    let with = |extra: &[&str]| -> Vec<String> {
+        options.iter().chain(extra).map(|s| s.to_string()).collect()
+    };
+    let run = |dir: &Path, args: Vec<String>| {
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let out = train(dir, &args);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let unbroken = tempfile::tempdir().unwrap();
+    run(unbroken.path(), with(&["--steps", "4"]));
+
+    // Two steps, then the run folder alone (as committed) moves to a fresh
+    // place with an empty cache, as a new session on a new machine has it.
+    let first = tempfile::tempdir().unwrap();
+    run(first.path(), with(&["--steps", "2"]));
+    let fresh = tempfile::tempdir().unwrap();
+    std::fs::create_dir_all(fresh.path().join("run")).unwrap();
+    for entry in std::fs::read_dir(first.path().join("run")).unwrap() {
+        let entry = entry.unwrap();
+        let to = fresh.path().join("run").join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            std::fs::create_dir_all(&to).unwrap();
+            for file in std::fs::read_dir(entry.path()).unwrap() {
+                let file = file.unwrap();
+                std::fs::copy(file.path(), to.join(file.file_name())).unwrap();
+            }
+        } else {
+            std::fs::copy(entry.path(), &to).unwrap();
+        }
+    }
+    drop(first);
+    run(fresh.path(), with(&["--resume", "--steps", "4"]));
+
+    let expected = step_losses(unbroken.path());
+    assert_eq!(
+        expected.iter().map(|s| s.0).collect::<Vec<_>>(),
+        [1, 2, 3, 4]
+    );
+    assert_eq!(step_losses(fresh.path()), expected);
+    // And the weights after step 4 are the same: the network's outputs on
+    // one input agree to the bit (the files differ only in their parameter ids).
+    let device = burn::prelude::Device::flex();
+    let outputs = |dir: &Path| {
+        let (model, _) =
+            hybridpf_model::weights::load(&dir.join("run/step-0000004/model.bpk"), &device)
+                .unwrap();
+        let x: Vec<f32> = (0..64 * 3)
+            .map(|i| ((i * 37 % 101) as f32 / 101.0 - 0.5) * 0.2)
+            .collect();
+        let x = burn::prelude::Tensor::<3>::from_data(
+            burn::prelude::TensorData::new(x, [1, 64, 3]),
+            &device,
+        );
+        let values = |t: burn::prelude::Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap();
+        (
+            values(model.forward(x.clone()).score),
+            values(model.velocity(x)),
+        )
+    };
+    assert_eq!(outputs(fresh.path()), outputs(unbroken.path()));
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fresh.path().join("run/run.json")).unwrap())
+            .unwrap();
+    assert_eq!(config["assignment"], "auction");
+    assert_eq!(config["procedural"]["count"], 2);
+    assert_eq!(
+        config["noise"]["mixed"]["clean"].as_f64().unwrap() as f32,
+        0.2
+    );
+}
