@@ -628,6 +628,12 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 "loss": mean(&|s| s.loss),
                 "short_loss": mean(&|s| s.short_loss),
                 "input_emd": window.iter().filter_map(|s| s.input_emd).last(),
+                // The ShortModule's EMD over the input's on the same batch
+                // (below 1: the step moves points closer than they came).
+                "short_over_input": window
+                    .iter()
+                    .filter_map(|s| s.input_emd.map(|input| s.short_loss / input))
+                    .last(),
                 "long_loss": mean(&|s| s.long_loss),
                 "distill_loss": mean(&|s| s.distill_loss),
                 "forward_ms": mean(&|s| s.forward.as_secs_f64() * 1e3),
