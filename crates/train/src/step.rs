@@ -49,7 +49,7 @@ pub enum Assignment {
     /// Shortest augmenting paths on the dense cost matrix ([`emd`]).
     Exact,
     /// The ε-scaling auction, mean distance within 0.1 % of the optimum
-    /// ([`auction`]); about 30× faster on training patches.
+    /// ([`auction`]); 10.7× faster on the shipped recipe's patches (model card).
     Auction,
 }
 
@@ -215,7 +215,8 @@ pub fn train_step(
 /// student's first two E_L layers are the teacher's, frozen (the student is
 /// the teacher with cheaper layers, [`HybridPf::with_cheap_layers`]), so their
 /// outputs are taken from the student's pass and only the teacher's third
-/// layer runs: a third of the teacher's encoder.
+/// layer runs (that layer is nearly all of the teacher's cost, so this is
+/// for simplicity, not speed).
 fn teacher_features(
     teacher: &HybridPf,
     student: &hybridpf_model::encoder::EncoderOutput,
