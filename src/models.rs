@@ -3,10 +3,41 @@
 use std::path::Path;
 
 use burn::prelude::*;
+use clap::ValueEnum;
+use hybridpf_engine::BackendKind;
 use hybridpf_model::HybridPf;
 use hybridpf_model::weights::{self, ModelMeta};
 
 use crate::files::CliError;
+
+/// The compute backend a command runs the model on (`--backend`).
+#[derive(Clone, Copy, Debug, ValueEnum)]
+pub enum Backend {
+    Cpu,
+    Wgpu,
+}
+
+impl Backend {
+    pub fn kind(self) -> BackendKind {
+        match self {
+            Backend::Cpu => BackendKind::Cpu,
+            Backend::Wgpu => BackendKind::Wgpu,
+        }
+    }
+
+    pub fn as_str(self) -> &'static str {
+        self.kind().as_str()
+    }
+
+    /// The backends this binary was built with.
+    pub fn in_build() -> Vec<&'static str> {
+        let mut v = vec!["cpu"];
+        if cfg!(feature = "wgpu") {
+            v.push("wgpu");
+        }
+        v
+    }
+}
 
 /// The default record and its description, compiled into the binary.
 pub const DEFAULT_RECORD: &[u8] = include_bytes!("../models/default.bpk");
@@ -28,7 +59,7 @@ pub fn load(path: Option<&Path>, device: &Device) -> Result<(HybridPf, ModelMeta
 
 /// The device of `backend` and the model from `path` (or the embedded one) on it.
 pub fn load_on(
-    backend: crate::commands::filter::Backend,
+    backend: Backend,
     path: Option<&Path>,
 ) -> Result<(HybridPf, ModelMeta, Device), CliError> {
     let device = backend

@@ -9,6 +9,7 @@ use crate::check::Answer;
 use crate::payload::Payload;
 use crate::pb;
 use crate::pb::denoiser_client::DenoiserClient;
+use tonic::service::interceptor::InterceptedService;
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
 #[serde(rename_all = "lowercase")]
@@ -32,11 +33,27 @@ pub struct Outcome {
     pub retry_after: Option<f64>,
 }
 
+/// The gRPC client, sending the API key (when there is one) on every call.
+pub type Grpc = DenoiserClient<InterceptedService<Channel, WithKey>>;
+
 #[derive(Clone)]
 pub struct Clients {
     pub http: reqwest::Client,
     pub filter_url: String,
-    pub grpc: Option<DenoiserClient<Channel>>,
+    pub grpc: Option<Grpc>,
+}
+
+/// Adds `authorization: Bearer KEY` to a gRPC call's metadata.
+#[derive(Clone)]
+pub struct WithKey(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
+
+impl tonic::service::Interceptor for WithKey {
+    fn call(&mut self, mut request: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+        if let Some(value) = &self.0 {
+            request.metadata_mut().insert("authorization", value.clone());
+        }
+        Ok(request)
+    }
 }
 
 /// Bytes a gRPC message may carry either way (the service's default limit).
@@ -44,9 +61,25 @@ pub const MAX_MESSAGE_BYTES: usize = 256 << 20;
 const CHUNK_BYTES: usize = 1 << 20;
 
 impl Clients {
-    pub async fn connect(http_base: &str, grpc: Option<&str>) -> Result<Self, String> {
+    pub async fn connect(
+        http_base: &str,
+        grpc: Option<&str>,
+        api_key: Option<&str>,
+    ) -> Result<Self, String> {
+        let bearer = api_key.map(|k| format!("Bearer {k}"));
+        let mut headers = reqwest::header::HeaderMap::new();
+        if let Some(b) = &bearer {
+            let mut value = reqwest::header::HeaderValue::from_str(b)
+                .map_err(|_| "the API key must be printable ASCII".to_string())?;
+            value.set_sensitive(true);
+            headers.insert(reqwest::header::AUTHORIZATION, value);
+        }
+        let metadata = bearer
+            .map(|b| b.parse().map_err(|_| "the API key must be printable ASCII".to_string()))
+            .transpose()?;
         let http = reqwest::Client::builder()
             .pool_max_idle_per_host(64)
+            .default_headers(headers)
             .build()
             .map_err(|e| e.to_string())?;
         let grpc = match grpc {
@@ -56,7 +89,7 @@ impl Clients {
                     .connect_timeout(Duration::from_secs(3))
                     .connect_lazy();
                 Some(
-                    DenoiserClient::new(channel)
+                    DenoiserClient::with_interceptor(channel, WithKey(metadata))
                         .max_decoding_message_size(MAX_MESSAGE_BYTES)
                         .max_encoding_message_size(MAX_MESSAGE_BYTES),
                 )
@@ -112,7 +145,7 @@ impl Clients {
         }
     }
 
-    fn grpc_client(&self) -> DenoiserClient<Channel> {
+    fn grpc_client(&self) -> Grpc {
         self.grpc.clone().expect("gRPC scenarios need --grpc")
     }
 

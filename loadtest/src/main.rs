@@ -96,6 +96,9 @@ pub struct Common {
     /// Folder for report.json and report.md (the Markdown is printed too).
     #[arg(long)]
     pub report: Option<PathBuf>,
+    /// The service's API key, sent on every HTTP and gRPC call.
+    #[arg(long, env = "HYBRIDPF_API_KEY", hide_env_values = true)]
+    pub api_key: Option<String>,
 }
 
 /// Hard bounds whatever the flags say.

@@ -117,7 +117,12 @@ async fn setup(c: &Common, needs_grpc: bool) -> Result<Setup, String> {
         }
     }
     .map_err(|e| e.to_string())?;
-    let clients = Clients::connect(&c.http, grpc.then_some(c.grpc.as_str())).await?;
+    let clients = Clients::connect(
+        &c.http,
+        grpc.then_some(c.grpc.as_str()),
+        c.api_key.as_deref(),
+    )
+    .await?;
     // The reference: the same input, alone, before any load.
     let outcome = clients.send(c.protocol, &payload, "reference").await;
     let reference = match outcome.answer {

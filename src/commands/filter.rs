@@ -3,8 +3,8 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 use hybridpf_engine::{
-    BackendKind, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, PlannedSteps, StepRule,
-    TileConfig, filter_positions_tiled,
+    Identity, ModelDenoiser, PatchConfig, PatchDenoiser, PlannedSteps, StepRule, TileConfig,
+    filter_positions_tiled,
 };
 use hybridpf_model::StepSchedule;
 use hybridpf_pointcloud::outliers::{
@@ -15,6 +15,7 @@ use hybridpf_pointcloud::{Encoding, Format as CloudFormat};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::files::{CliError, parse_format, read_cloud, write_cloud};
+use crate::models::Backend;
 
 #[derive(Args)]
 pub struct FilterArgs {
@@ -129,34 +130,6 @@ impl std::str::FromStr for Alpha {
             Ok(a) if a.is_finite() && a > 0.0 => Ok(Alpha::Fixed(a)),
             _ => Err(format!("'{s}' is neither 'auto' nor a positive number")),
         }
-    }
-}
-
-#[derive(Clone, Copy, Debug, ValueEnum)]
-pub enum Backend {
-    Cpu,
-    Wgpu,
-}
-
-impl Backend {
-    pub fn kind(self) -> BackendKind {
-        match self {
-            Backend::Cpu => BackendKind::Cpu,
-            Backend::Wgpu => BackendKind::Wgpu,
-        }
-    }
-
-    pub fn as_str(self) -> &'static str {
-        self.kind().as_str()
-    }
-
-    /// The backends this binary was built with.
-    pub fn in_build() -> Vec<&'static str> {
-        let mut v = vec!["cpu"];
-        if cfg!(feature = "wgpu") {
-            v.push("wgpu");
-        }
-        v
     }
 }
 

@@ -1,11 +1,18 @@
 //! `hybridpf health`: probes a running service's `/readyz` (or `/healthz`)
 //! and exits 0 only on 200, for container HEALTHCHECKs and scripts. Plain
-//! HTTP/1.1 over std's TcpStream, so an image needs no curl, and the probe
-//! costs no runtime or client library.
+//! HTTP/1.1 over std's TcpStream (TLS through rustls when the service
+//! serves it), so an image needs no curl, and the probe costs no runtime.
 
 use std::io::{Read, Write};
 use std::net::{SocketAddr, TcpStream, ToSocketAddrs};
+use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
+
+use rustls::client::danger::{HandshakeSignatureValid, ServerCertVerified, ServerCertVerifier};
+use rustls::pki_types::pem::PemObject;
+use rustls::pki_types::{CertificateDer, ServerName, UnixTime};
+use rustls::{DigitallySignedStruct, SignatureScheme};
 
 use clap::Args;
 
@@ -23,6 +30,11 @@ pub struct HealthArgs {
     /// Connect and read timeout, seconds.
     #[arg(long, default_value_t = 3.0)]
     pub timeout_s: f64,
+    /// Probe over TLS, trusting exactly this certificate (the service's own
+    /// `--tls-cert`, whose variable this shares: a probe on loopback cannot
+    /// check a name made for the service's public address).
+    #[arg(long, env = "HYBRIDPF_TLS_CERT")]
+    pub tls_cert: Option<PathBuf>,
 }
 
 pub fn run(args: HealthArgs) -> Result<(), CliError> {
@@ -37,7 +49,11 @@ pub fn run(args: HealthArgs) -> Result<(), CliError> {
         .filter(|t| !t.is_zero())
         .ok_or_else(|| CliError::Usage("--timeout-s must be positive".into()))?;
     let addr = probe_address(&args.http)?;
-    let status = probe(addr, &args.path, timeout)
+    let pinned = match &args.tls_cert {
+        Some(path) => Some(Pinned::read(path)?),
+        None => None,
+    };
+    let status = probe(addr, &args.path, timeout, pinned)
         .map_err(|e| CliError::Pipeline(format!("{addr}{}: {e}", args.path)))?;
     if status == 200 {
         println!("{addr}{}: 200", args.path);
@@ -66,15 +82,36 @@ fn probe_address(http: &str) -> Result<SocketAddr, CliError> {
     Ok(addr)
 }
 
-/// The status code of `GET path`.
-fn probe(addr: SocketAddr, path: &str, timeout: Duration) -> std::io::Result<u16> {
-    let mut stream = TcpStream::connect_timeout(&addr, timeout)?;
+/// The status code of `GET path`, over TLS when a certificate is pinned.
+fn probe(
+    addr: SocketAddr,
+    path: &str,
+    timeout: Duration,
+    pinned: Option<Pinned>,
+) -> std::io::Result<u16> {
+    let stream = TcpStream::connect_timeout(&addr, timeout)?;
     stream.set_read_timeout(Some(timeout))?;
     stream.set_write_timeout(Some(timeout))?;
+    match pinned {
+        None => exchange(stream, addr, path),
+        Some(pinned) => {
+            let config = pinned.client_config().map_err(std::io::Error::other)?;
+            // The name is not checked (the pinned certificate is); rustls
+            // needs one for SNI.
+            let name = ServerName::try_from("localhost").expect("a valid name");
+            let connection =
+                rustls::ClientConnection::new(config, name).map_err(std::io::Error::other)?;
+            exchange(rustls::StreamOwned::new(connection, stream), addr, path)
+        }
+    }
+}
+
+fn exchange(mut stream: impl Read + Write, addr: SocketAddr, path: &str) -> std::io::Result<u16> {
     write!(
         stream,
         "GET {path} HTTP/1.1\r\nHost: {addr}\r\nUser-Agent: hybridpf-health\r\nConnection: close\r\n\r\n"
     )?;
+    stream.flush()?;
     // The status line is all we need; read at most a small head.
     let mut head = Vec::with_capacity(256);
     let mut buf = [0u8; 256];
@@ -91,6 +128,92 @@ fn probe(addr: SocketAddr, path: &str, timeout: Duration) -> std::io::Result<u16
             "no HTTP status line in the answer",
         )
     })
+}
+
+/// Trusts one certificate, byte for byte, and checks the handshake's
+/// signatures with it as any verifier does.
+#[derive(Debug)]
+struct Pinned {
+    leaf: CertificateDer<'static>,
+    provider: Arc<rustls::crypto::CryptoProvider>,
+}
+
+impl Pinned {
+    fn read(path: &std::path::Path) -> Result<Pinned, CliError> {
+        let bad = |e: String| CliError::Usage(format!("--tls-cert {}: {e}", path.display()));
+        let pem = std::fs::read(path).map_err(|e| bad(e.to_string()))?;
+        let leaf = CertificateDer::pem_slice_iter(&pem)
+            .next()
+            .ok_or_else(|| bad("no certificate in the file".into()))?
+            .map_err(|e| bad(e.to_string()))?;
+        Ok(Pinned {
+            leaf,
+            provider: crate::server::tls::crypto_provider(),
+        })
+    }
+
+    fn client_config(self) -> Result<Arc<rustls::ClientConfig>, rustls::Error> {
+        let provider = self.provider.clone();
+        let config = rustls::ClientConfig::builder_with_provider(provider)
+            .with_safe_default_protocol_versions()?
+            .dangerous()
+            .with_custom_certificate_verifier(Arc::new(self))
+            .with_no_client_auth();
+        Ok(Arc::new(config))
+    }
+}
+
+impl ServerCertVerifier for Pinned {
+    fn verify_server_cert(
+        &self,
+        end_entity: &CertificateDer<'_>,
+        _intermediates: &[CertificateDer<'_>],
+        _server_name: &ServerName<'_>,
+        _ocsp_response: &[u8],
+        _now: UnixTime,
+    ) -> Result<ServerCertVerified, rustls::Error> {
+        if end_entity.as_ref() == self.leaf.as_ref() {
+            Ok(ServerCertVerified::assertion())
+        } else {
+            Err(rustls::Error::InvalidCertificate(
+                rustls::CertificateError::UnknownIssuer,
+            ))
+        }
+    }
+
+    fn verify_tls12_signature(
+        &self,
+        message: &[u8],
+        cert: &CertificateDer<'_>,
+        dss: &DigitallySignedStruct,
+    ) -> Result<HandshakeSignatureValid, rustls::Error> {
+        rustls::crypto::verify_tls12_signature(
+            message,
+            cert,
+            dss,
+            &self.provider.signature_verification_algorithms,
+        )
+    }
+
+    fn verify_tls13_signature(
+        &self,
+        message: &[u8],
+        cert: &CertificateDer<'_>,
+        dss: &DigitallySignedStruct,
+    ) -> Result<HandshakeSignatureValid, rustls::Error> {
+        rustls::crypto::verify_tls13_signature(
+            message,
+            cert,
+            dss,
+            &self.provider.signature_verification_algorithms,
+        )
+    }
+
+    fn supported_verify_schemes(&self) -> Vec<SignatureScheme> {
+        self.provider
+            .signature_verification_algorithms
+            .supported_schemes()
+    }
 }
 
 fn parse_status(head: &[u8]) -> Option<u16> {

@@ -4,7 +4,7 @@ use clap::Args;
 use hybridpf_model::HybridPfConfig;
 use hybridpf_model::weights::ModelMeta;
 
-use crate::commands::filter::Backend;
+use crate::models::Backend;
 use crate::files::CliError;
 
 #[derive(Args)]

@@ -1,5 +1,5 @@
 //! One error type for the service, mapped once to an HTTP status and a gRPC
-//! code (the table in docs/design.md), with an exhaustive match.
+//! code (the table in docs/api.md, "Errors"), with an exhaustive match.
 
 use hybridpf_engine::EngineError;
 use hybridpf_pointcloud::FormatError;
@@ -17,6 +17,9 @@ pub enum ServiceError {
     /// drained enough (HTTP Retry-After, gRPC `retry-after` metadata).
     #[error("{message}")]
     QueueFull { message: String, retry_after_s: u64 },
+    /// No API key, or not one the server knows (the key itself never appears).
+    #[error("{0}")]
+    Unauthenticated(String),
     #[error("{0}")]
     NotFound(String),
     /// The resource is not in a state that allows the request (a job's
@@ -48,6 +51,7 @@ impl ServiceError {
                 (415, Code::InvalidArgument, "unsupported_format")
             }
             ServiceError::QueueFull { .. } => (429, Code::ResourceExhausted, "queue_full"),
+            ServiceError::Unauthenticated(_) => (401, Code::Unauthenticated, "unauthenticated"),
             ServiceError::NotFound(_) => (404, Code::NotFound, "not_found"),
             ServiceError::Conflict(_) => (409, Code::FailedPrecondition, "conflict"),
             ServiceError::Unavailable(_) => (503, Code::Unavailable, "unavailable"),

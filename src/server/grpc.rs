@@ -14,8 +14,10 @@ use tracing::{Instrument, info, info_span};
 use hybridpf_pointcloud::cloud::dist2;
 use hybridpf_pointcloud::outliers::{OutlierAction, OutlierOptions, inliers, merge_inliers};
 
+use super::auth::ApiKeys;
 use super::errors::ServiceError;
 use super::state::{AppState, FilterOptions};
+use tonic::service::interceptor::InterceptedService;
 
 use hybridpf_proto::cloud::{ChunkLayout, MessageError, decode_positions, encode_positions};
 use hybridpf_proto::pb;
@@ -384,6 +386,8 @@ pub async fn serve(
     state: Arc<AppState>,
     max_message_bytes: usize,
     stream_window: usize,
+    keys: Option<Arc<ApiKeys>>,
+    tls: Option<tonic::transport::ServerTlsConfig>,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> Result<(), String> {
     let (reporter, health) = tonic_health::server::health_reporter();
@@ -415,11 +419,36 @@ pub async fn serve(
             }
         }
     });
-    tonic::transport::Server::builder()
+    let mut server = tonic::transport::Server::builder();
+    if let Some(tls) = tls {
+        server = server.tls_config(tls).map_err(|e| e.to_string())?;
+    }
+    // Health answers without a key, as /healthz does; the Denoiser and
+    // reflection (which describes the API) need one when keys are set.
+    server
         .add_service(health)
-        .add_service(reflection)
-        .add_service(service)
+        .add_service(InterceptedService::new(reflection, KeyCheck(keys.clone())))
+        .add_service(InterceptedService::new(service, KeyCheck(keys)))
         .serve_with_incoming_shutdown(TcpListenerStream::new(listener), shutdown)
         .await
         .map_err(|e| e.to_string())
+}
+
+/// Refuses a call without a valid key in its `authorization` metadata
+/// (UNAUTHENTICATED) before the service sees it.
+#[derive(Clone)]
+struct KeyCheck(Option<Arc<ApiKeys>>);
+
+impl tonic::service::Interceptor for KeyCheck {
+    fn call(&mut self, request: Request<()>) -> Result<Request<()>, Status> {
+        let Some(keys) = &self.0 else {
+            return Ok(request);
+        };
+        let value = request
+            .metadata()
+            .get("authorization")
+            .map(|v| v.as_bytes());
+        keys.check(value).map_err(Status::from)?;
+        Ok(request)
+    }
 }

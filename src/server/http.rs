@@ -10,7 +10,7 @@ use axum::extract::{DefaultBodyLimit, RawQuery, State};
 use axum::http::{HeaderMap, HeaderValue, StatusCode, header};
 use axum::response::{IntoResponse, Response};
 use http_body_util::BodyExt;
-use hybridpf_pointcloud::outliers::{OutlierAction, OutlierOptions};
+use hybridpf_pointcloud::outliers::OutlierAction;
 use hybridpf_pointcloud::ply::ReadLimits;
 use hybridpf_pointcloud::{CloudFile, FilterReport, Format};
 use tracing::{Instrument, info, info_span, warn};
@@ -18,9 +18,11 @@ use tracing::{Instrument, info, info_span, warn};
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
+use super::auth::{ApiKeys, Caller};
 use super::errors::ServiceError;
 use super::openapi::{self, ErrorBody, FilterQuery, JobAnswer};
-use super::state::{AppState, FilterOptions};
+use super::query::{ClassList, parse_query};
+use super::state::AppState;
 
 /// The HTTP routes, each registered with its OpenAPI operation.
 fn routes() -> OpenApiRouter<Arc<AppState>> {
@@ -40,13 +42,65 @@ fn routes() -> OpenApiRouter<Arc<AppState>> {
         .routes(routes!(openapi::openapi_json))
 }
 
-pub fn router(state: Arc<AppState>) -> Router {
+/// Who may call what: the API keys, if any are required.
+#[derive(Clone)]
+pub struct Access {
+    pub keys: Option<Arc<ApiKeys>>,
+    /// `/metrics` answers without a key.
+    pub metrics_public: bool,
+}
+
+pub fn router(state: Arc<AppState>, access: Access) -> Router {
     let (router, api) = routes().split_for_parts();
     openapi::publish(&api);
     router
         // Bodies are read in `read_body` under our own limit, chunk by chunk.
         .layer(DefaultBodyLimit::disable())
+        .layer(axum::middleware::from_fn_with_state(access, require_key))
         .with_state(state)
+}
+
+/// Paths that answer without a key: the probes, and the viewer's page,
+/// script and style sheet (static, the same for everyone, holding no data;
+/// a browser cannot send a header when it opens a page, so the page asks
+/// for the key and sends it on each call it makes).
+fn open_path(path: &str, access: &Access) -> bool {
+    matches!(
+        path,
+        "/healthz" | "/readyz" | "/" | "/viewer.js" | "/viewer.css"
+    ) || (path == "/metrics" && access.metrics_public)
+}
+
+/// Refuses a call without a valid key (401, `WWW-Authenticate: Bearer`)
+/// before any handler runs, and tells the handlers who the caller is.
+async fn require_key(
+    State(access): State<Access>,
+    mut request: axum::extract::Request,
+    next: axum::middleware::Next,
+) -> Response {
+    let caller = match &access.keys {
+        None => Caller::Anyone,
+        Some(_) if open_path(request.uri().path(), &access) => Caller::Anyone,
+        Some(keys) => {
+            let value = request
+                .headers()
+                .get(header::AUTHORIZATION)
+                .map(|v| v.as_bytes());
+            match keys.check(value) {
+                Ok(caller) => caller,
+                Err(e) => {
+                    let mut resp = error_response(&e, &super::new_request_id());
+                    resp.headers_mut().insert(
+                        header::WWW_AUTHENTICATE,
+                        HeaderValue::from_static("Bearer realm=\"hybridpf\""),
+                    );
+                    return resp;
+                }
+            }
+        }
+    };
+    request.extensions_mut().insert(caller);
+    next.run(request).await
 }
 
 fn error_response(err: &ServiceError, request_id: &str) -> Response {
@@ -139,120 +193,6 @@ async fn info_handler(State(state): State<Arc<AppState>>) -> Response {
         "alpha_auto_schedule": state.meta.schedule,
     }))
     .into_response()
-}
-
-/// What a request asks of the file besides denoising.
-#[derive(Clone, Copy, Debug, Default)]
-pub(super) struct FileOptions {
-    pub(super) outliers: OutlierOptions,
-    pub(super) displacement: bool,
-    /// `classes=2,6`: filter only these classes (up to 8 codes).
-    pub(super) classes: Option<ClassList>,
-}
-
-/// A short list of class codes, `Copy` like the other options.
-#[derive(Clone, Copy, Debug, Default)]
-pub(super) struct ClassList {
-    codes: [u8; 8],
-    len: usize,
-}
-
-impl ClassList {
-    pub(super) fn as_slice(&self) -> &[u8] {
-        &self.codes[..self.len]
-    }
-}
-
-pub(super) fn parse_query(
-    query: Option<&str>,
-) -> Result<(FilterOptions, FileOptions), ServiceError> {
-    let mut options = FilterOptions::default();
-    let mut file = FileOptions::default();
-    let number = |key: &str, value: &str| -> Result<f64, ServiceError> {
-        value
-            .parse::<f64>()
-            .ok()
-            .filter(|v| v.is_finite() && *v >= 0.0)
-            .ok_or_else(|| {
-                ServiceError::Malformed(format!("{key} '{value}' is not a non-negative number"))
-            })
-    };
-    for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
-        let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
-        match key {
-            "alpha" if value == "auto" => options.alpha = None,
-            "alpha" => {
-                let a: f32 = value.parse().map_err(|_| {
-                    ServiceError::Malformed(format!(
-                        "alpha '{value}' is neither 'auto' nor a number"
-                    ))
-                })?;
-                options.alpha = Some(a);
-            }
-            "iterations" => {
-                options.iterations = Some(value.parse().map_err(|_| {
-                    ServiceError::Malformed(format!("iterations '{value}' is not a count"))
-                })?);
-            }
-            "format" => {}
-            "outliers" => {
-                file.outliers.action = OutlierAction::parse(value).ok_or_else(|| {
-                    ServiceError::Malformed(format!(
-                        "outliers '{value}' is not keep, classify or remove"
-                    ))
-                })?;
-            }
-            "outlier_k" => {
-                let k = number(key, value)?;
-                if k < 1.0 || k > 64.0 || k.fract() != 0.0 {
-                    return Err(ServiceError::Malformed(format!(
-                        "outlier_k '{value}' is not a count from 1 to 64"
-                    )));
-                }
-                file.outliers.test.k = k as usize;
-            }
-            "outlier_multiplier" => file.outliers.test.multiplier = number(key, value)?,
-            "outlier_class" => {
-                file.outliers.class = value.parse().map_err(|_| {
-                    ServiceError::Malformed(format!("outlier_class '{value}' is not 0–255"))
-                })?;
-            }
-            "classes" => {
-                let mut list = ClassList::default();
-                for code in value.split(',').filter(|c| !c.is_empty()) {
-                    let c: u8 = code.parse().map_err(|_| {
-                        ServiceError::Malformed(format!(
-                            "classes: '{code}' is not a class code 0–255"
-                        ))
-                    })?;
-                    if list.len == list.codes.len() {
-                        return Err(ServiceError::Malformed("classes: at most 8 codes".into()));
-                    }
-                    list.codes[list.len] = c;
-                    list.len += 1;
-                }
-                if list.len == 0 {
-                    return Err(ServiceError::Malformed(
-                        "classes: no class code given".into(),
-                    ));
-                }
-                file.classes = Some(list);
-            }
-            "emit" if value == "displacement" => file.displacement = true,
-            "emit" => {
-                return Err(ServiceError::Malformed(format!(
-                    "emit '{value}' is not 'displacement'"
-                )));
-            }
-            other => {
-                return Err(ServiceError::Malformed(format!(
-                    "unknown query parameter '{other}'"
-                )));
-            }
-        }
-    }
-    options.check()?;
-    Ok((options, file))
 }
 
 /// Reads the body under `limit` bytes while it streams in: a larger body is
@@ -654,6 +594,7 @@ fn job_json(r: &super::jobs::JobRecord) -> serde_json::Value {
     ))]
 async fn create_job(
     State(state): State<Arc<AppState>>,
+    axum::Extension(caller): axum::Extension<Caller>,
     RawQuery(query): RawQuery,
     headers: HeaderMap,
     body: Body,
@@ -672,7 +613,7 @@ async fn create_job(
             .get(header::CONTENT_LENGTH)
             .and_then(|v| v.to_str().ok())
             .and_then(|v| v.parse::<u64>().ok());
-        jobs.submit(query.unwrap_or_default(), media_type, len, body)
+        jobs.submit(query.unwrap_or_default(), media_type, len, body, caller.owner())
             .await
     }
     .await;
@@ -699,10 +640,11 @@ async fn create_job(
     ))]
 async fn job_status(
     State(state): State<Arc<AppState>>,
+    axum::Extension(caller): axum::Extension<Caller>,
     axum::extract::Path(id): axum::extract::Path<String>,
 ) -> Response {
     match jobs(&state).and_then(|j| {
-        j.get(&id)
+        j.get(&id, &caller)
             .ok_or_else(|| ServiceError::NotFound(format!("no job '{id}'")))
     }) {
         Ok(r) => json_response(StatusCode::OK, job_json(&r)),
@@ -720,10 +662,11 @@ async fn job_status(
     ))]
 async fn cancel_job(
     State(state): State<Arc<AppState>>,
+    axum::Extension(caller): axum::Extension<Caller>,
     axum::extract::Path(id): axum::extract::Path<String>,
 ) -> Response {
     match jobs(&state).and_then(|j| {
-        j.cancel(&id)
+        j.cancel(&id, &caller)
             .ok_or_else(|| ServiceError::NotFound(format!("no job '{id}'")))
     }) {
         Ok(r) => json_response(StatusCode::OK, job_json(&r)),
@@ -749,12 +692,13 @@ async fn cancel_job(
     ))]
 async fn job_result(
     State(state): State<Arc<AppState>>,
+    axum::Extension(caller): axum::Extension<Caller>,
     axum::extract::Path(id): axum::extract::Path<String>,
 ) -> Response {
     let result = match jobs(&state) {
         Ok(j) => {
             let j = j.clone();
-            tokio::task::spawn_blocking(move || j.result(&id))
+            tokio::task::spawn_blocking(move || j.result(&id, &caller))
                 .await
                 .unwrap_or_else(|e| Err(ServiceError::Internal(e.to_string())))
         }

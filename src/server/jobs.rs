@@ -27,6 +27,7 @@ use tokio::io::AsyncWriteExt;
 use tokio::sync::mpsc;
 use tracing::{info, warn};
 
+use super::auth::Caller;
 use super::errors::ServiceError;
 use super::state::AppState;
 
@@ -89,6 +90,10 @@ pub struct JobRecord {
 pub struct Jobs {
     config: JobsConfig,
     records: Mutex<HashMap<String, JobRecord>>,
+    /// The fingerprint of the key each job was created with (file `owner`
+    /// beside `job.json`; no entry: made when no key was required). Kept
+    /// out of the record, which is what the API answers.
+    owners: Mutex<HashMap<String, String>>,
     cancelled: Mutex<HashMap<String, Arc<AtomicBool>>>,
     queue: mpsc::UnboundedSender<String>,
 }
@@ -108,6 +113,7 @@ impl Jobs {
         std::fs::create_dir_all(&config.dir)?;
         let (tx, rx) = mpsc::unbounded_channel();
         let mut records = HashMap::new();
+        let mut owners = HashMap::new();
         let mut resumed = Vec::new();
         for entry in std::fs::read_dir(&config.dir)? {
             let dir = entry?.path();
@@ -130,6 +136,9 @@ impl Jobs {
                 }
                 let _ = std::fs::write(dir.join("job.json"), serde_json::to_vec(&record)?);
             }
+            if let Ok(owner) = std::fs::read_to_string(dir.join("owner")) {
+                owners.insert(record.id.clone(), owner.trim().to_string());
+            }
             records.insert(record.id.clone(), record);
         }
         resumed.sort_by(|a, b| a.0.total_cmp(&b.0));
@@ -142,6 +151,7 @@ impl Jobs {
         let jobs = Arc::new(Self {
             config,
             records: Mutex::new(records),
+            owners: Mutex::new(owners),
             cancelled: Mutex::new(HashMap::new()),
             queue: tx,
         });
@@ -199,8 +209,19 @@ impl Jobs {
         Some(record)
     }
 
-    pub fn get(&self, id: &str) -> Option<JobRecord> {
+    fn record(&self, id: &str) -> Option<JobRecord> {
         self.records.lock().expect("jobs lock").get(id).cloned()
+    }
+
+    /// Whether `caller` may see job `id`: to any other caller a job that is
+    /// not theirs does not exist (404, as an unknown id).
+    fn visible(&self, id: &str, caller: &Caller) -> bool {
+        caller.may_see(self.owners.lock().expect("jobs lock").get(id).map(String::as_str))
+    }
+
+    /// Job `id`'s record, if `caller` may see it.
+    pub fn get(&self, id: &str, caller: &Caller) -> Option<JobRecord> {
+        self.visible(id, caller).then(|| self.record(id)).flatten()
     }
 
     /// Spools a job's body under the quota and queues it.
@@ -210,6 +231,7 @@ impl Jobs {
         media_type: Option<String>,
         declared_len: Option<u64>,
         body: Body,
+        owner: Option<String>,
     ) -> Result<JobRecord, ServiceError> {
         let quota = self.config.quota_bytes;
         let full = |used: u64| ServiceError::QueueFull {
@@ -236,6 +258,12 @@ impl Jobs {
         tokio::fs::create_dir_all(&dir)
             .await
             .map_err(|e| ServiceError::Internal(format!("job spool: {e}")))?;
+        if let Some(owner) = &owner {
+            // Before the record, so that no restart finds the job ownerless.
+            tokio::fs::write(dir.join("owner"), owner)
+                .await
+                .map_err(|e| ServiceError::Internal(format!("job spool: {e}")))?;
+        }
         let written = async {
             let mut file = tokio::fs::File::create(dir.join("input"))
                 .await
@@ -290,6 +318,9 @@ impl Jobs {
             result_bytes: 0,
             attempts: 0,
         };
+        if let Some(owner) = owner {
+            self.owners.lock().expect("jobs lock").insert(id.clone(), owner);
+        }
         self.records
             .lock()
             .expect("jobs lock")
@@ -303,7 +334,10 @@ impl Jobs {
 
     /// Cancels a job (a running one stops after its current tile) and
     /// deletes its files; the record says `cancelled` until it expires.
-    pub fn cancel(&self, id: &str) -> Option<JobRecord> {
+    pub fn cancel(&self, id: &str, caller: &Caller) -> Option<JobRecord> {
+        if !self.visible(id, caller) {
+            return None;
+        }
         let record = self.update(id, |r| {
             if r.state != JobState::Cancelled {
                 r.state = JobState::Cancelled;
@@ -322,9 +356,9 @@ impl Jobs {
     }
 
     /// The result of a done job: its bytes and media type.
-    pub fn result(&self, id: &str) -> Result<(Vec<u8>, String), ServiceError> {
+    pub fn result(&self, id: &str, caller: &Caller) -> Result<(Vec<u8>, String), ServiceError> {
         let record = self
-            .get(id)
+            .get(id, caller)
             .ok_or_else(|| ServiceError::NotFound(format!("no job '{id}'")))?;
         match record.state {
             JobState::Done => {
@@ -361,6 +395,7 @@ impl Jobs {
         for id in old {
             let _ = std::fs::remove_dir_all(self.dir(&id));
             self.records.lock().expect("jobs lock").remove(&id);
+            self.owners.lock().expect("jobs lock").remove(&id);
             info!(%id, "job expired");
         }
     }
@@ -372,7 +407,7 @@ impl Jobs {
         mut queue: mpsc::UnboundedReceiver<String>,
     ) {
         while let Some(id) = queue.recv().await {
-            if self.get(&id).is_none_or(|r| r.state != JobState::Queued) {
+            if self.record(&id).is_none_or(|r| r.state != JobState::Queued) {
                 continue;
             }
             let flag = Arc::new(AtomicBool::new(false));
@@ -427,9 +462,9 @@ impl Jobs {
         started: Instant,
     ) -> Result<u64, ServiceError> {
         let record = self
-            .get(id)
+            .record(id)
             .ok_or_else(|| ServiceError::Internal("job vanished".into()))?;
-        let (options, file) = super::http::parse_query(Some(&record.query))?;
+        let (options, file) = super::query::parse_query(Some(&record.query))?;
         let declared = match record.media_type.as_deref() {
             Some(m) => Format::from_media_type(m).ok().flatten(),
             None => None,

@@ -1,11 +1,14 @@
 //! `hybridpf serve`: HTTP and gRPC over one batched executor.
 
+pub mod auth;
 pub mod errors;
 pub mod grpc;
 pub mod http;
 pub mod jobs;
 pub mod openapi;
+pub mod query;
 pub mod state;
+pub mod tls;
 pub mod viewer;
 
 use std::net::SocketAddr;
@@ -21,7 +24,7 @@ use hybridpf_model::StepSchedule;
 use tokio::net::TcpListener;
 use tracing::info;
 
-use crate::commands::filter::Backend;
+use crate::models::Backend;
 use crate::files::CliError;
 use state::{AppState, Limits};
 
@@ -100,12 +103,29 @@ pub struct ServeArgs {
     /// Longest drain on SIGTERM before exiting, seconds.
     #[arg(long, env = "HYBRIDPF_DRAIN_TIMEOUT_S", default_value_t = 30.0)]
     pub drain_timeout_s: f64,
+    /// Require this key (`Authorization: Bearer KEY`) on every HTTP route
+    /// but /healthz and /readyz and on every gRPC call but health; at least
+    /// 16 printable characters. Never logged.
+    #[arg(long, env = "HYBRIDPF_API_KEY", hide_env_values = true)]
+    #[serde(skip)]
+    pub api_key: Option<String>,
+    /// A file of accepted keys, one per line (`#` comments): re-read when it
+    /// changes, so that keys rotate without a restart.
+    #[arg(long, env = "HYBRIDPF_API_KEY_FILE")]
+    pub api_key_file: Option<PathBuf>,
+    /// Serve /metrics without the key (a scraper on a trusted network).
+    #[arg(long, env = "HYBRIDPF_METRICS_PUBLIC")]
+    pub metrics_public: bool,
+    /// TLS on both listeners: the certificate chain (PEM), with --tls-key.
+    #[arg(long, env = "HYBRIDPF_TLS_CERT", requires = "tls_key")]
+    pub tls_cert: Option<PathBuf>,
+    /// The certificate's private key (PEM: PKCS#8, PKCS#1 or SEC1).
+    #[arg(long, env = "HYBRIDPF_TLS_KEY", requires = "tls_cert")]
+    pub tls_key: Option<PathBuf>,
 }
 
 static REQUEST_COUNTER: AtomicU64 = AtomicU64::new(0);
 
-/// A process-unique request id.
-/// A job id: unique across restarts (time-based), unlike request ids.
 /// A job's id: 128 random bits from the operating system's generator, as 32
 /// hex digits. The id is the job's capability — whoever knows it can read
 /// the result — so nothing in it follows from the clock, the order of
@@ -116,6 +136,7 @@ pub fn new_job_id() -> Result<String, getrandom::Error> {
     Ok(bits.iter().map(|b| format!("{b:02x}")).collect())
 }
 
+/// A process-unique request id (for logs; it grants nothing).
 pub fn new_request_id() -> String {
     format!(
         "{:x}-{}",
@@ -176,6 +197,18 @@ async fn serve(args: ServeArgs) -> Result<(), CliError> {
         tile_points: args.tile_points,
     };
     let state = AppState::new(engine.clone(), meta, args.backend.as_str(), limits);
+    let keys = auth::ApiKeys::new(args.api_key.as_deref(), args.api_key_file.as_deref())
+        .map_err(|e| CliError::Usage(e.to_string()))?
+        .map(Arc::new);
+    let tls = match (&args.tls_cert, &args.tls_key) {
+        (Some(cert), Some(key)) => Some(tls::TlsFiles::load(cert, key)?),
+        _ => None,
+    };
+    info!(
+        api_key = keys.is_some(),
+        tls = tls.is_some(),
+        "access"
+    );
 
     let http_listener = TcpListener::bind(args.http)
         .await
@@ -241,24 +274,68 @@ async fn serve(args: ServeArgs) -> Result<(), CliError> {
     state.set_ready();
     info!("ready");
 
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
-    let http_state = state.clone();
-    let mut http_stop = stop_rx.clone();
-    let http =
-        axum::serve(http_listener, http::router(http_state)).with_graceful_shutdown(async move {
-            let _ = http_stop.wait_for(|s| *s).await;
+    if let Some(keys) = keys.clone() {
+        // Picks up a rotated key file (a mounted secret changes in place).
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_secs(5));
+            loop {
+                tick.tick().await;
+                let keys = keys.clone();
+                let _ = tokio::task::spawn_blocking(move || keys.reload()).await;
+            }
         });
+    }
+
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let router = http::router(
+        state.clone(),
+        http::Access {
+            keys: keys.clone(),
+            metrics_public: args.metrics_public,
+        },
+    );
+    let mut http_stop = stop_rx.clone();
+    let http_task = match &tls {
+        None => tokio::spawn(async move {
+            axum::serve(http_listener, router)
+                .with_graceful_shutdown(async move {
+                    let _ = http_stop.wait_for(|s| *s).await;
+                })
+                .await
+        }),
+        Some(files) => {
+            let config = axum_server::tls_rustls::RustlsConfig::from_config(files.http_config()?);
+            let listener = http_listener
+                .into_std()
+                .map_err(|e| CliError::Pipeline(e.to_string()))?;
+            let server = axum_server::from_tcp_rustls(listener, config)
+                .map_err(|e| CliError::Pipeline(e.to_string()))?;
+            let handle = axum_server::Handle::new();
+            let stopper = handle.clone();
+            tokio::spawn(async move {
+                let _ = http_stop.wait_for(|s| *s).await;
+                stopper.graceful_shutdown(None);
+            });
+            tokio::spawn(async move {
+                server
+                    .handle(handle)
+                    .serve(router.into_make_service())
+                    .await
+            })
+        }
+    };
     let mut grpc_stop = stop_rx.clone();
     let grpc = grpc::serve(
         grpc_listener,
         state.clone(),
         args.max_body_bytes,
         args.stream_window,
+        keys,
+        tls.as_ref().map(tls::TlsFiles::grpc_config),
         async move {
             let _ = grpc_stop.wait_for(|s| *s).await;
         },
     );
-    let http_task = tokio::spawn(async move { http.await });
     let grpc_task = tokio::spawn(grpc);
 
     shutdown_signal().await;

@@ -17,7 +17,7 @@ use utoipa::{IntoParams, ToSchema};
 use super::jobs::JobRecord;
 
 /// The query of `POST /filter` and `POST /v1/jobs`. It only describes them:
-/// `http::parse_query` reads the raw query (its own error messages, and
+/// `query::parse_query` reads the raw query (its own error messages, and
 /// unknown parameters refused); a test checks the two agree.
 #[derive(IntoParams)]
 #[into_params(parameter_in = Query)]

@@ -39,7 +39,7 @@ impl PatchConfig {
 /// The default coverage. The reference uses 6; on the tuning shapes (1–3 %
 /// noise) 1.5 filtered within 1 % of 6's Chamfer distance at 10K points and
 /// of 2's at 50K. Gap-filling patches keep the count above ⌊coverage·N/K⌋
-/// (a 50K cloud: 120 patches at 1.5, 124 at 2, 153 at 3; models/README.md).
+/// (a 50K cloud: 120 patches at 1.5, 124 at 2, 153 at 3; docs/performance.md).
 pub const DEFAULT_COVERAGE: f64 = 1.5;
 
 impl Default for PatchConfig {

@@ -166,7 +166,7 @@ pub fn plan_steps(points: &[[f64; 3]], plan: &PatchPlan, rule: &StepRule) -> Pla
             // α is one for the cloud, at the whole cloud's level: α per
             // patch from the table (or at the median patch's level) scored
             // worse on clouds whose noise grows across them
-            // (models/README.md). The bound and the magnification follow
+            // (docs/training.md). The bound and the magnification follow
             // each patch's own level.
             let schedule = schedule_for(table.as_ref(), cloud_level, points.len(), *iterations);
             let iterations = schedule.iterations;

@@ -258,6 +258,11 @@ impl Engine {
                 allowed_s: r.allowed_s,
                 retry_after_s: r.retry_after_s,
             })?;
+        // The hard bound too, from the same estimate, before planning: a
+        // refusal never waits for the plan (which takes seconds at 50K
+        // points and contends for the cores with the admitted work). The
+        // plan's true count settles the reservation afterwards.
+        let mut permit = self.admit_estimate(core)?;
         let patch_config = self.config.patch;
         let plan_points = points.clone();
         let (plan, inputs, planned) = tokio::task::spawn_blocking(move || {
@@ -270,7 +275,8 @@ impl Engine {
         })
         .await
         .map_err(|e| EngineError::Executor(e.to_string()))?;
-        let _permit = self.admit(inputs.len())?;
+        self.settle(&mut permit, inputs.len())?;
+        let _permit = permit;
         let noise_level = planned.cloud_level;
         let inputs = Arc::new(inputs);
         let (reply, answer) = oneshot::channel();
@@ -318,11 +324,41 @@ impl Engine {
         Ok((stitched, timings))
     }
 
-    fn admit(&self, needed: usize) -> Result<OwnedSemaphorePermit, EngineError> {
+    /// Reserves the patches a cloud of `core` points is estimated to need.
+    /// Too large is judged on the seed patches alone (a plan has at least
+    /// that many), so no cloud that would fit is refused as too large.
+    fn admit_estimate(&self, core: usize) -> Result<OwnedSemaphorePermit, EngineError> {
+        let capacity = self.config.capacity_patches;
+        let (_, seeds) = self.config.patch.seeds(core);
+        if seeds > capacity {
+            return Err(EngineError::TooLarge {
+                needed: seeds,
+                capacity,
+            });
+        }
+        let estimate = estimated_patches(core, &self.config.patch).clamp(seeds, capacity);
+        self.acquire(estimate)
+    }
+
+    /// Brings a reservation to the plan's `needed` patches: gives back what
+    /// the estimate over-counted, or takes the rest (refused only when the
+    /// estimate's margin fell short and the queue filled meanwhile).
+    fn settle(&self, permit: &mut OwnedSemaphorePermit, needed: usize) -> Result<(), EngineError> {
         let capacity = self.config.capacity_patches;
         if needed > capacity {
             return Err(EngineError::TooLarge { needed, capacity });
         }
+        let held = permit.num_permits();
+        if needed < held {
+            drop(permit.split(held - needed));
+        } else if needed > held {
+            permit.merge(self.acquire(needed - held)?);
+        }
+        Ok(())
+    }
+
+    fn acquire(&self, needed: usize) -> Result<OwnedSemaphorePermit, EngineError> {
+        let capacity = self.config.capacity_patches;
         match self.permits.clone().try_acquire_many_owned(needed as u32) {
             Ok(p) => Ok(p),
             Err(tokio::sync::TryAcquireError::Closed) => Err(EngineError::ShuttingDown),

@@ -3,7 +3,7 @@
 //! estimated level follows the noise of its own points, and the shipped
 //! model with per-patch bounds and magnification filters the cloud better
 //! than with one α and no bound (CD 1.33 against 1.34; by a hair: see
-//! models/README.md), far better than the input.
+//! docs/training.md), far better than the input.
 
 use std::path::{Path, PathBuf};
 

@@ -162,10 +162,19 @@ async fn admission_fails_fast_when_full_and_refuses_oversize_clouds() {
         }
     };
     tokio::time::sleep(Duration::from_millis(100)).await;
+    // The first request's reservation was settled to its plan's count.
+    let config = PatchConfig {
+        patch_size: 50,
+        coverage: 2.0,
+    };
+    let planned = hybridpf_engine::PatchPlan::new(&cloud(500, 1), &config).patches.len();
+    assert_eq!(s.engine.patches_in_flight(), planned);
     let t = Instant::now();
     let second = s.engine.filter(cloud(500, 2), schedule.clone(), None).await;
+    // Refused on the estimate, before its plan was made.
+    let estimate = hybridpf_engine::admission::estimated_patches(500, &config);
     assert!(
-        matches!(second, Err(EngineError::QueueFull { needed, capacity: 30, .. }) if needed >= 20),
+        matches!(second, Err(EngineError::QueueFull { needed, capacity: 30, .. }) if needed == estimate),
         "{second:?}"
     );
     assert!(

@@ -18,7 +18,6 @@ use burn::nn::Linear;
 use burn::prelude::*;
 use rayon::prelude::*;
 
-use crate::edgeconv::EdgeConv;
 use crate::simd::multiversioned;
 
 /// Points per GEMM tile: k·POINTS rows keep the tile in L2 and the GEMM efficient.
@@ -177,7 +176,20 @@ pub fn linear_rows(linear: &Linear, x: &Rows) -> Rows {
     }
 }
 
-/// One EdgeConv layer at inference on the CPU (see [`EdgeConv::forward`]):
+/// The weights of one EdgeConv layer as the kernel reads them: the layer,
+/// [`crate::edgeconv::EdgeConv`], lends them (this module sits below it).
+pub struct EdgeWeights<'a> {
+    /// On [h_i ‖ h_j − h_i] (2·c_in → c).
+    pub edge_in: &'a Linear,
+    /// The second edge Linear's first factor, in a factored layer.
+    pub edge_down: Option<&'a Linear>,
+    pub edge_out: &'a Linear,
+    /// The self branch (c_in → c).
+    pub node: &'a Linear,
+    pub activation: bool,
+}
+
+/// One EdgeConv layer at inference on the CPU (see `EdgeConv::forward`):
 /// the first edge Linear's two per-node halves as GEMMs on the
 /// patch-mean-shifted features, the self branch as one on the features as
 /// they are (the tensor ops' float order, which the parity tests hold to),
@@ -185,11 +197,11 @@ pub fn linear_rows(linear: &Linear, x: &Rows) -> Rows {
 /// `graph`: [B, N, k] neighbour indices into each patch. burn-flex ran the
 /// projections as a dozen tensor ops, each allocating and zeroing its
 /// output (a fifth of a 10K filter run's profile).
-pub fn edge_conv_rows(conv: &EdgeConv, h: &Rows, graph: &[i32]) -> Rows {
+pub fn edge_conv_rows(conv: &EdgeWeights, h: &Rows, graph: &[i32]) -> Rows {
     let Rows { b, n, c: c_in, .. } = *h;
     let k = graph.len() / (b * n);
     assert_eq!(graph.len(), b * n * k, "one graph row per point");
-    let (w, edge_bias) = weight_and_bias(&conv.edge_in); // [2·c_in, c]
+    let (w, edge_bias) = weight_and_bias(conv.edge_in); // [2·c_in, c]
     let c = edge_bias.len();
     let (w_centre, w_neighbour) = w.split_at(c_in * c);
     let w_difference: Vec<f32> = w_centre
@@ -197,7 +209,7 @@ pub fn edge_conv_rows(conv: &EdgeConv, h: &Rows, graph: &[i32]) -> Rows {
         .zip(w_neighbour)
         .map(|(a, b)| a - b)
         .collect();
-    let (w_node, node_bias) = weight_and_bias(&conv.node); // [c_in, c]
+    let (w_node, node_bias) = weight_and_bias(conv.node); // [c_in, c]
 
     // Each patch's features shifted by its mean m (the shift cancels:
     // W_a·h_i + W_b·(h_j − h_i) = (W_a − W_b)·(h_i − m) + W_b·(h_j − m) + W_a·m),
@@ -252,8 +264,8 @@ pub fn edge_conv_rows(conv: &EdgeConv, h: &Rows, graph: &[i32]) -> Rows {
             neighbour,
             graph,
             [b, n, k, c],
-            conv.edge_down.as_ref(),
-            &conv.edge_out,
+            conv.edge_down,
+            conv.edge_out,
             conv.activation,
             node,
         );

@@ -46,15 +46,15 @@ fn long_rows(model: &HybridPf, x: &Rows) -> (Rows, Vec<i32>) {
 
 /// [`FeatureEncoder::forward`]: `graph1` is conv1's graph.
 fn encoder(encoder: &FeatureEncoder, input: &Rows, graph1: &[i32]) -> Rows {
-    let h1 = edge_conv_rows(&encoder.conv1, input, graph1);
-    let h2 = edge_conv_rows(&encoder.conv2, &h1, &knn_rows(&h1, encoder.k));
+    let h1 = edge_conv_rows(&encoder.conv1.weights(), input, graph1);
+    let h2 = edge_conv_rows(&encoder.conv2.weights(), &h1, &knn_rows(&h1, encoder.k));
     let graph3 = knn_rows(&h2, encoder.k3);
-    edge_conv_rows(&encoder.conv3, &h1.cat(&h2), &graph3)
+    edge_conv_rows(&encoder.conv3.weights(), &h1.cat(&h2), &graph3)
 }
 
 /// [`EdgeConvDecoder::forward`].
 fn edge_decoder(decoder: &EdgeConvDecoder, features: &Rows) -> Rows {
-    let d1 = edge_conv_rows(&decoder.dec1, features, &knn_rows(features, decoder.k));
-    let d2 = edge_conv_rows(&decoder.dec2, &d1, &knn_rows(&d1, decoder.k));
+    let d1 = edge_conv_rows(&decoder.dec1.weights(), features, &knn_rows(features, decoder.k));
+    let d2 = edge_conv_rows(&decoder.dec2.weights(), &d1, &knn_rows(&d1, decoder.k));
     linear_rows(&decoder.head, &d2)
 }

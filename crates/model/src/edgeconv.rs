@@ -63,7 +63,7 @@ impl EdgeConv {
             let device = h.device();
             let h = crate::cpu::Rows::from_tensor(h);
             let graph = crate::cpu::indices(neighbours);
-            return crate::cpu::edge_conv_rows(self, &h, &graph).into_tensor(&device);
+            return crate::cpu::edge_conv_rows(&self.weights(), &h, &graph).into_tensor(&device);
         }
         let (centre, neighbour) = self.projections(h.clone());
         let mut node = self.node.forward(h);
@@ -80,6 +80,17 @@ impl EdgeConv {
             edges = relu(edges);
         }
         edges.max_dim(2).squeeze_dim::<3>(2) + node
+    }
+
+    /// The weights as the CPU kernel reads them.
+    pub fn weights(&self) -> crate::cpu::EdgeWeights<'_> {
+        crate::cpu::EdgeWeights {
+            edge_in: &self.edge_in,
+            edge_down: self.edge_down.as_ref(),
+            edge_out: &self.edge_out,
+            node: &self.node,
+            activation: self.activation,
+        }
     }
 
     /// The per-node halves of the first edge Linear: (W_a − W_b)·h_i + b and W_b·h_j.

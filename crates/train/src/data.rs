@@ -373,6 +373,21 @@ pub struct Batch {
     pub clean: Vec<f32>,
     /// x_t = t·x1 + (1 − t)·x0, one t per patch.
     pub interpolated: Vec<f32>,
+    /// What each patch was drawn as, for the log and `probe`.
+    pub drawn: Vec<DrawnPatch>,
+}
+
+/// One patch's draw: its shape, noise level and time.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DrawnPatch {
+    /// Index into the shapes the batch was drawn from.
+    pub shape: usize,
+    /// The noise level σ at the patch's seed (0: clean).
+    pub sigma: f32,
+    pub kind: NoiseKind,
+    /// Whether the level changes across the patch.
+    pub graded: bool,
+    pub t: f32,
 }
 
 /// Draws batch number `index` of a run seeded with `seed`: the same batch
@@ -385,7 +400,7 @@ pub fn draw_batch(
     seed: u64,
     index: u64,
 ) -> Batch {
-    let per_patch: Vec<[Vec<f32>; 3]> = (0..patches)
+    let per_patch: Vec<([Vec<f32>; 3], DrawnPatch)> = (0..patches)
         .into_par_iter()
         .map(|p| {
             let mut rng = ChaCha8Rng::seed_from_u64(seed);
@@ -399,11 +414,13 @@ pub fn draw_batch(
         noisy: Vec::with_capacity(patches * patch_size * 3),
         clean: Vec::with_capacity(patches * patch_size * 3),
         interpolated: Vec::with_capacity(patches * patch_size * 3),
+        drawn: Vec::with_capacity(patches),
     };
-    for [noisy, clean, interpolated] in per_patch {
+    for ([noisy, clean, interpolated], drawn) in per_patch {
         batch.noisy.extend(noisy);
         batch.clean.extend(clean);
         batch.interpolated.extend(interpolated);
+        batch.drawn.push(drawn);
     }
     batch
 }
@@ -419,19 +436,33 @@ fn draw_patch(
     patch_size: usize,
     noise: NoiseLevels,
     rng: &mut ChaCha8Rng,
-) -> [Vec<f32>; 3] {
+) -> ([Vec<f32>; 3], DrawnPatch) {
     let shape = pick_shape(shapes, rng);
+    let mut drawn = DrawnPatch {
+        shape: shapes
+            .iter()
+            .position(|s| std::ptr::eq(s, shape))
+            .expect("picked from the shapes"),
+        sigma: 0.0,
+        kind: NoiseKind::Gaussian,
+        graded: false,
+        t: 0.0,
+    };
     let clean = &shape.clouds[rng.random_range(0..shape.clouds.len())];
     let n = clean.len();
     let k = patch_size.min(n);
     let (noisy, seed) = match noise.draw_mixed(rng) {
         Some(patch) => {
+            drawn.sigma = patch.sigma;
+            drawn.kind = patch.kind;
+            drawn.graded = patch.gradient != [0.0; 3];
             // The seed first: a graded level is centred on it.
             let seed = rng.random_range(0..n);
             (mixed_noise(clean, clean[seed], patch, rng), seed)
         }
         None => {
             let sigma = noise.draw(rng);
+            drawn.sigma = sigma;
             let noisy: Vec<[f32; 3]> = clean
                 .iter()
                 .map(|p| {
@@ -463,6 +494,7 @@ fn draw_patch(
     order.sort_unstable_by(cmp);
 
     let t: f32 = rng.random_range(1e-8..1.0);
+    drawn.t = t;
     let centre = [0, 1, 2].map(|a| t * clean[seed][a] + (1.0 - t) * s[a]);
     let scale: f32 = rng.random_range(0.8..1.2);
     let rotation = random_rotation(rng);
@@ -483,7 +515,7 @@ fn draw_patch(
         out[1].extend(x1);
         out[2].extend(xt);
     }
-    out
+    (out, drawn)
 }
 
 /// The procedural shapes' share of patches when a run mixes both kinds

@@ -5,6 +5,7 @@ mod auction;
 mod checkpoint;
 mod data;
 mod emd;
+mod probe;
 mod procedural;
 mod step;
 mod train;
@@ -43,6 +44,9 @@ enum Command {
     Validate(ValidateArgs),
     /// Sample and cache every training and validation cloud, and time it.
     Prepare(DataArgs),
+    /// The training objective of model records on fresh patches of a run's
+    /// data, per noise level and shape kind.
+    Probe(probe::ProbeArgs),
 }
 
 /// Where the meshes are and where sampled clouds are cached.
@@ -401,6 +405,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Train(args) => train::run(args),
         Command::Measure(args) => train::measure(args),
+        Command::Probe(args) => probe::probe(args),
         Command::Validate(args) => run_validate(args),
         Command::Prepare(args) => run_prepare(args),
     };

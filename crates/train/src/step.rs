@@ -59,7 +59,7 @@ impl Assignment {
         Assignment::Exact
     }
 
-    fn matching(self, a: &[[f32; 3]], b: &[[f32; 3]]) -> Vec<usize> {
+    pub fn matching(self, a: &[[f32; 3]], b: &[[f32; 3]]) -> Vec<usize> {
         match self {
             Assignment::Exact => emd::assignment(a, b),
             Assignment::Auction => auction::assignment(a, b, auction::DEFAULT_TOLERANCE).0,
@@ -285,14 +285,14 @@ mod tests {
         let out = student.forward(x(&device));
         let got = teacher_features(&teacher, &out.long)
             .into_data()
-            .to_vec::<f32>()
+            .try_to_vec::<f32>()
             .unwrap();
         let want = teacher
             .long_features(x(&plain))
             .0
             .features
             .into_data()
-            .to_vec::<f32>()
+            .try_to_vec::<f32>()
             .unwrap();
         assert_eq!(got.len(), want.len());
         let worst = got

@@ -397,10 +397,30 @@
 
   // ----------------------------------------------------------------- data
 
+  // The API key, when the server requires one: asked for on the first 401,
+  // kept for this tab only (sessionStorage: gone when the tab closes) and
+  // sent on every call. The page itself needs no key.
+  const KEY_STORE = 'hybridpf-api-key';
+
+  async function api(url, init = {}) {
+    for (let attempt = 0; ; attempt++) {
+      const key = sessionStorage.getItem(KEY_STORE);
+      const headers = new Headers(init.headers || {});
+      if (key) headers.set('authorization', `Bearer ${key}`);
+      const res = await fetch(url, { ...init, headers });
+      if (res.status !== 401 || attempt >= 3) return res;
+      const entered = window.prompt(key
+        ? 'The server refused that API key. API key:'
+        : 'This server requires an API key:');
+      if (!entered || !entered.trim()) return res;
+      sessionStorage.setItem(KEY_STORE, entered.trim());
+    }
+  }
+
   /** Points of the answer of /v1/points: float32 x, y, z relative to origin. */
   async function decodePoints(bytes, origin) {
     const query = origin ? `?origin=${origin.join(',')}` : '';
-    const res = await fetch(`/v1/points${query}`, {
+    const res = await api(`/v1/points${query}`, {
       method: 'POST',
       headers: { 'content-type': 'application/octet-stream' },
       body: bytes,
@@ -688,7 +708,7 @@
     } else {
       status('Filtering…');
       progress(null);
-      const res = await fetch(`/filter?${query()}`, {
+      const res = await api(`/filter?${query()}`, {
         method: 'POST',
         headers: { 'content-type': 'application/octet-stream' },
         body: view.bytes,
@@ -730,7 +750,7 @@
   async function filterAsJob(run, started) {
     status('Submitting a job…');
     progress(0);
-    const res = await fetch(`/v1/jobs?${query()}`, {
+    const res = await api(`/v1/jobs?${query()}`, {
       method: 'POST',
       headers: { 'content-type': 'application/octet-stream' },
       body: view.bytes,
@@ -743,7 +763,7 @@
       while (job.state === 'queued' || job.state === 'running') {
         await new Promise((ok) => setTimeout(ok, 500));
         if (run !== view.run) return null;
-        const poll = await fetch(job.url);
+        const poll = await api(job.url);
         if (!poll.ok) throw await serverError(poll);
         job = await poll.json();
         const total = job.points_total || 0;
@@ -756,7 +776,7 @@
       view.job = null;
     }
     if (job.state !== 'done') throw new Error(job.error || `The job was ${job.state}.`);
-    const result = await fetch(job.result_url);
+    const result = await api(job.result_url);
     if (!result.ok) throw await serverError(result);
     stat('points', Number(job.points_total).toLocaleString('en'));
     stat('noise', 'not reported for jobs');
@@ -794,7 +814,7 @@
       filter(run).catch((e) => run === view.run && showError(e.message));
     });
     $('cancel').addEventListener('click', () => {
-      if (view.job) fetch(view.job.url, { method: 'DELETE' });
+      if (view.job) api(view.job.url, { method: 'DELETE' });
     });
     $('up').addEventListener('change', (e) => { r.setUp(e.target.value); updateLegend(); });
     $('mode').addEventListener('change', (e) => { r.mode = e.target.value; layout(); });
@@ -846,7 +866,7 @@
 
   async function loadInfo() {
     try {
-      const res = await fetch('/v1/info');
+      const res = await api('/v1/info');
       if (!res.ok) throw await serverError(res);
       view.info = await res.json();
       const i = view.info;
