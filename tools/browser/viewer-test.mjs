@@ -4,7 +4,7 @@
 // failed check; saves screenshots to OUT_DIR.
 //
 //   node viewer-test.mjs BASE_URL OUT_DIR NOISY.ply LAZ_FIXTURE
-import { chromium } from 'playwright-core';
+import { launch } from './chromium.mjs';
 import fs from 'node:fs';
 import path from 'node:path';
 
@@ -14,18 +14,6 @@ if (!lazFixture) {
   process.exit(2);
 }
 fs.mkdirSync(outDir, { recursive: true });
-
-export const CHROMIUM_ARGS = [
-  '--no-sandbox',
-  '--disable-background-networking',
-  '--disable-component-update',
-  '--disable-sync',
-  '--disable-default-apps',
-  '--no-first-run',
-  // No GPU here: WebGL2 on SwiftShader, Chromium's software renderer.
-  '--use-angle=swiftshader',
-  '--enable-unsafe-swiftshader',
-];
 
 let failures = 0;
 function check(ok, what) {
@@ -44,11 +32,7 @@ async function pointCount(file) {
   return Number(res.headers.get('x-point-count'));
 }
 
-const browser = await chromium.launch({
-  executablePath: process.env.CHROMIUM || '/usr/bin/chromium',
-  headless: true,
-  args: CHROMIUM_ARGS,
-});
+const browser = await launch();
 try {
   const context = await browser.newContext({ viewport: { width: 1280, height: 720 } });
   const page = await context.newPage();
