@@ -29,30 +29,27 @@ trap 'kill "${server_pid:-}" 2>/dev/null || true; rm -rf "$work"' EXIT
 "$bin" sample --points 5000 "$root/../shared/data/train-meshes/lion-head.off" "$work/clean.ply" >/dev/null
 "$bin" noise --level 0.01 "$work/clean.ply" "$work/lion-head-noisy.ply" >/dev/null
 
-RUST_LOG=warn "$bin" serve --http 127.0.0.1:0 --grpc 127.0.0.1:0 --jobs-dir "$work/jobs" >"$work/listening" 2>"$out/server.log" &
-server_pid=$!
-for _ in $(seq 600); do
-  grep -q 'http=' "$work/listening" 2>/dev/null && break
-  sleep 0.1
-done
-addr="$(grep -o 'http=[^ ]*' "$work/listening" | cut -d= -f2)"
-test -n "$addr" || { echo "the server printed no address" >&2; exit 1; }
-for _ in $(seq 1200); do "$bin" health --http "$addr" --timeout-s 1 >/dev/null 2>&1 && break; sleep 0.1; done
+# Starts the server with extra flags; sets server_pid and addr once it is ready.
+start_server() {
+  rm -f "$work/listening"
+  RUST_LOG=warn "$bin" serve --http 127.0.0.1:0 --grpc 127.0.0.1:0 "$@" >"$work/listening" 2>>"$out/server.log" &
+  server_pid=$!
+  for _ in $(seq 600); do
+    grep -q 'http=' "$work/listening" 2>/dev/null && break
+    sleep 0.1
+  done
+  addr="$(grep -o 'http=[^ ]*' "$work/listening" | cut -d= -f2)"
+  test -n "$addr" || { echo "the server printed no address" >&2; exit 1; }
+  for _ in $(seq 1200); do "$bin" health --http "$addr" --timeout-s 1 >/dev/null 2>&1 && break; sleep 0.1; done
+}
 
+: >"$out/server.log"
+start_server --jobs-dir "$work/jobs"
 node "$here/viewer-test.mjs" "http://$addr" "$out" "$work/lion-head-noisy.ply" \
   "$root/tests/fixtures/las/laspy_1.2_fmt3.laz"
 kill "$server_pid"; wait "$server_pid" 2>/dev/null || true
 
 # The same page against a server that requires an API key.
 key="browser-test-key-0123456789"
-rm -f "$work/listening"
-RUST_LOG=warn "$bin" serve --http 127.0.0.1:0 --grpc 127.0.0.1:0 --jobs-dir "$work/jobs-key" \
-  --api-key "$key" >"$work/listening" 2>>"$out/server.log" &
-server_pid=$!
-for _ in $(seq 600); do
-  grep -q 'http=' "$work/listening" 2>/dev/null && break
-  sleep 0.1
-done
-addr="$(grep -o 'http=[^ ]*' "$work/listening" | cut -d= -f2)"
-for _ in $(seq 1200); do "$bin" health --http "$addr" --timeout-s 1 >/dev/null 2>&1 && break; sleep 0.1; done
+start_server --jobs-dir "$work/jobs-key" --api-key "$key"
 node "$here/viewer-key-test.mjs" "http://$addr" "$key" "$work/lion-head-noisy.ply"
