@@ -64,11 +64,10 @@ pub fn router(state: Arc<AppState>, access: Access) -> Router {
 /// script and style sheet (static, the same for everyone, holding no data;
 /// a browser cannot send a header when it opens a page, so the page asks
 /// for the key and sends it on each call it makes).
+pub const OPEN_PATHS: [&str; 5] = ["/healthz", "/readyz", "/", "/viewer.js", "/viewer.css"];
+
 fn open_path(path: &str, access: &Access) -> bool {
-    matches!(
-        path,
-        "/healthz" | "/readyz" | "/" | "/viewer.js" | "/viewer.css"
-    ) || (path == "/metrics" && access.metrics_public)
+    OPEN_PATHS.contains(&path) || (path == "/metrics" && access.metrics_public)
 }
 
 /// Refuses a call without a valid key (401, `WWW-Authenticate: Bearer`)

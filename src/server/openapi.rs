@@ -121,7 +121,53 @@ static DOCUMENT: OnceLock<String> = OnceLock::new();
 /// Keeps the document served at `/openapi.json` (the first one given: every
 /// router of a process describes the same API).
 pub fn publish(api: &OpenApi) {
-    DOCUMENT.get_or_init(|| api.to_pretty_json().expect("the document serialises"));
+    DOCUMENT.get_or_init(|| {
+        with_access(api.clone())
+            .to_pretty_json()
+            .expect("the document serialises")
+    });
+}
+
+/// The API key as the document declares it: a bearer scheme, and on every
+/// operation but those of the open paths an optional requirement (a server
+/// started without `--api-key` needs none) with its 401 answer.
+fn with_access(mut api: OpenApi) -> OpenApi {
+    use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityRequirement, SecurityScheme};
+    use utoipa::openapi::{ContentBuilder, Ref, RefOr, ResponseBuilder};
+    api.components
+        .get_or_insert_with(Default::default)
+        .add_security_scheme("api_key", SecurityScheme::Http(Http::new(HttpAuthScheme::Bearer)));
+    let unauthenticated = ResponseBuilder::new()
+        .description(
+            "The server requires an API key (`--api-key`) and the request has none, or one it \
+             does not know (`WWW-Authenticate: Bearer`)",
+        )
+        .content(
+            "application/json",
+            ContentBuilder::new()
+                .schema(Some(Ref::from_schema_name("ErrorBody")))
+                .build(),
+        )
+        .build();
+    for (path, item) in api.paths.paths.iter_mut() {
+        if super::http::OPEN_PATHS.contains(&path.as_str()) {
+            continue;
+        }
+        for operation in [&mut item.get, &mut item.post, &mut item.delete]
+            .into_iter()
+            .flatten()
+        {
+            operation.security = Some(vec![
+                SecurityRequirement::default(),
+                SecurityRequirement::new("api_key", Vec::<String>::new()),
+            ]);
+            operation
+                .responses
+                .responses
+                .insert("401".into(), RefOr::T(unauthenticated.clone()));
+        }
+    }
+    api
 }
 
 /// The OpenAPI 3.1 description of this API.
