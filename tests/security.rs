@@ -52,7 +52,10 @@ fn serve(dir: &Path, extra: &[&str], scheme: &str) -> Served {
         .unwrap();
     let addr = |key: &str| {
         let found = line.split_whitespace().find_map(|w| w.strip_prefix(key));
-        format!("{scheme}://{}", found.unwrap_or_else(|| panic!("no address in {line:?}")))
+        format!(
+            "{scheme}://{}",
+            found.unwrap_or_else(|| panic!("no address in {line:?}"))
+        )
     };
     Served {
         http: addr("http="),
@@ -99,7 +102,11 @@ fn cloud(n: usize) -> Vec<u8> {
     let points: Vec<[f64; 3]> = (0..n)
         .map(|i| {
             let t = i as f64 * 0.05;
-            [t.sin(), t.cos(), 0.1 * (3.0 * t).sin() + 0.002 * ((i * 7919) % 13) as f64]
+            [
+                t.sin(),
+                t.cos(),
+                0.1 * (3.0 * t).sin() + 0.002 * ((i * 7919) % 13) as f64,
+            ]
         })
         .collect();
     write_ply(&PointCloud::from_positions(points), None)
@@ -174,7 +181,8 @@ fn with_a_key_only_the_probes_answer_without_it_and_jobs_stay_with_their_key() {
         let get = reqwest::Method::GET;
         let post = reqwest::Method::POST;
         for open in ["/healthz", "/readyz", "/", "/viewer.js", "/viewer.css"] {
-            let (status, ..) = call(&c, get.clone(), &format!("{}{open}", s.http), None, None).await;
+            let (status, ..) =
+                call(&c, get.clone(), &format!("{}{open}", s.http), None, None).await;
             assert_eq!(status, 200, "{open}");
         }
         for (method, path) in [
@@ -198,22 +206,42 @@ fn with_a_key_only_the_probes_answer_without_it_and_jobs_stay_with_their_key() {
         }
         // Either key of the file works.
         for key in [KEY_A, KEY_B] {
-            let (status, headers, _) =
-                call(&c, post.clone(), &format!("{}/filter", s.http), Some(key), Some(cloud(300)))
-                    .await;
+            let (status, headers, _) = call(
+                &c,
+                post.clone(),
+                &format!("{}/filter", s.http),
+                Some(key),
+                Some(cloud(300)),
+            )
+            .await;
             assert_eq!(status, 200);
             assert_eq!(headers["x-point-count"], "300");
         }
-        let (status, ..) = call(&c, get.clone(), &format!("{}/metrics", s.http), Some(KEY_A), None).await;
+        let (status, ..) = call(
+            &c,
+            get.clone(),
+            &format!("{}/metrics", s.http),
+            Some(KEY_A),
+            None,
+        )
+        .await;
         assert_eq!(status, 200);
 
         // A job is its creator's: another key gets 404, as for no such job.
-        let (status, _, job) =
-            call(&c, post.clone(), &format!("{}/v1/jobs", s.http), Some(KEY_A), Some(cloud(500)))
-                .await;
+        let (status, _, job) = call(
+            &c,
+            post.clone(),
+            &format!("{}/v1/jobs", s.http),
+            Some(KEY_A),
+            Some(cloud(500)),
+        )
+        .await;
         assert_eq!(status, 202);
         let job: Value = serde_json::from_slice(&job).unwrap();
-        assert!(job.get("owner").is_none(), "the owner is not part of the answer: {job}");
+        assert!(
+            job.get("owner").is_none(),
+            "the owner is not part of the answer: {job}"
+        );
         let id = job["id"].as_str().unwrap();
         let url = format!("{}/v1/jobs/{id}", s.http);
         let deadline = Instant::now() + Duration::from_secs(120);
@@ -267,10 +295,16 @@ fn with_a_key_only_the_probes_answer_without_it_and_jobs_stay_with_their_key() {
             .unwrap()
             .into_inner()
             .status;
-        assert_eq!(status, tonic_health::pb::health_check_response::ServingStatus::Serving as i32);
+        assert_eq!(
+            status,
+            tonic_health::pb::health_check_response::ServingStatus::Serving as i32
+        );
     });
     let mut log = String::new();
-    std::fs::File::open(&s.log).unwrap().read_to_string(&mut log).unwrap();
+    std::fs::File::open(&s.log)
+        .unwrap()
+        .read_to_string(&mut log)
+        .unwrap();
     assert!(!log.is_empty());
     for key in [KEY_A, KEY_B] {
         assert!(!log.contains(key), "the key is in the server's log");
@@ -280,17 +314,38 @@ fn with_a_key_only_the_probes_answer_without_it_and_jobs_stay_with_their_key() {
 #[test]
 fn a_key_given_on_the_command_line_is_not_logged_and_metrics_can_be_public() {
     let dir = tempfile::tempdir().unwrap();
-    let s = serve(dir.path(), &["--api-key", KEY_A, "--metrics-public"], "http");
+    let s = serve(
+        dir.path(),
+        &["--api-key", KEY_A, "--metrics-public"],
+        "http",
+    );
     wait_ready(&s, None);
     rt().block_on(async {
         let c = reqwest::Client::new();
-        let (status, ..) = call(&c, reqwest::Method::GET, &format!("{}/metrics", s.http), None, None).await;
+        let (status, ..) = call(
+            &c,
+            reqwest::Method::GET,
+            &format!("{}/metrics", s.http),
+            None,
+            None,
+        )
+        .await;
         assert_eq!(status, 200, "--metrics-public");
-        let (status, ..) = call(&c, reqwest::Method::GET, &format!("{}/v1/info", s.http), None, None).await;
+        let (status, ..) = call(
+            &c,
+            reqwest::Method::GET,
+            &format!("{}/v1/info", s.http),
+            None,
+            None,
+        )
+        .await;
         assert_eq!(status, 401);
     });
     let log = std::fs::read_to_string(&s.log).unwrap();
-    assert!(log.contains("hybridpf serve"), "the configuration is logged: {log}");
+    assert!(
+        log.contains("hybridpf serve"),
+        "the configuration is logged: {log}"
+    );
     assert!(!log.contains(KEY_A), "the key is in the server's log");
 }
 
@@ -303,11 +358,21 @@ fn weak_keys_and_unusable_certificates_stop_the_server_at_start() {
     for (args, expect) in [
         (vec!["--api-key", "short"], "at least 16 characters"),
         (
-            vec!["--tls-cert", missing.to_str().unwrap(), "--tls-key", missing.to_str().unwrap()],
+            vec![
+                "--tls-cert",
+                missing.to_str().unwrap(),
+                "--tls-key",
+                missing.to_str().unwrap(),
+            ],
             "--tls-cert",
         ),
         (
-            vec!["--tls-cert", not_pem.to_str().unwrap(), "--tls-key", not_pem.to_str().unwrap()],
+            vec![
+                "--tls-cert",
+                not_pem.to_str().unwrap(),
+                "--tls-key",
+                not_pem.to_str().unwrap(),
+            ],
             "--tls-cert",
         ),
     ] {
@@ -337,14 +402,16 @@ fn https(
     #[allow(deprecated)] // ring, as the server (src/server/tls.rs)
     let provider = Arc::new(rustls::crypto::ring::default_provider());
     let config = rustls::ClientConfig::builder_with_provider(provider)
-    .with_safe_default_protocol_versions()
-    .unwrap()
-    .with_root_certificates(roots)
-    .with_no_client_auth();
+        .with_safe_default_protocol_versions()
+        .unwrap()
+        .with_root_certificates(roots)
+        .with_no_client_auth();
     let name = rustls::pki_types::ServerName::try_from("localhost").unwrap();
     let connection = rustls::ClientConnection::new(Arc::new(config), name).unwrap();
     let socket = std::net::TcpStream::connect(addr).unwrap();
-    socket.set_read_timeout(Some(Duration::from_secs(60))).unwrap();
+    socket
+        .set_read_timeout(Some(Duration::from_secs(60)))
+        .unwrap();
     let mut stream = rustls::StreamOwned::new(connection, socket);
     let auth = key.map_or(String::new(), |k| format!("Authorization: Bearer {k}\r\n"));
     write!(
@@ -360,7 +427,11 @@ fn https(
     // close_notify as an error, after the bytes.
     let _ = stream.read_to_end(&mut answer);
     let text = String::from_utf8_lossy(&answer);
-    let head = text.split("\r\n\r\n").next().unwrap_or_default().to_string();
+    let head = text
+        .split("\r\n\r\n")
+        .next()
+        .unwrap_or_default()
+        .to_string();
     let status = head
         .split_whitespace()
         .nth(1)
@@ -372,8 +443,8 @@ fn https(
 #[test]
 fn tls_on_both_listeners_with_a_certificate_made_here() {
     let dir = tempfile::tempdir().unwrap();
-    let made = rcgen::generate_simple_self_signed(vec!["localhost".into(), "127.0.0.1".into()])
-        .unwrap();
+    let made =
+        rcgen::generate_simple_self_signed(vec!["localhost".into(), "127.0.0.1".into()]).unwrap();
     let (cert, key) = (dir.path().join("tls.crt"), dir.path().join("tls.key"));
     std::fs::write(&cert, made.cert.pem()).unwrap();
     std::fs::write(&key, made.signing_key.serialize_pem()).unwrap();
@@ -396,13 +467,19 @@ fn tls_on_both_listeners_with_a_certificate_made_here() {
     let other = rcgen::generate_simple_self_signed(vec!["localhost".into()]).unwrap();
     let other_cert = dir.path().join("other.crt");
     std::fs::write(&other_cert, other.cert.pem()).unwrap();
-    assert!(!health(&addr, Some(&other_cert)), "a probe pinned to another certificate");
+    assert!(
+        !health(&addr, Some(&other_cert)),
+        "a probe pinned to another certificate"
+    );
 
     // HTTPS with a client that trusts the certificate (rustls, as the
     // server: reqwest's rustls backend would want a process-wide provider).
     let (status, head) = https(&addr, &made.cert, "POST /filter", Some(KEY_A), &cloud(300));
     assert_eq!(status, 200, "{head}");
-    assert!(head.to_ascii_lowercase().contains("x-point-count: 300"), "{head}");
+    assert!(
+        head.to_ascii_lowercase().contains("x-point-count: 300"),
+        "{head}"
+    );
     let (status, _) = https(&addr, &made.cert, "POST /filter", None, &cloud(300));
     assert_eq!(status, 401, "TLS does not stand in for the key");
     let (status, _) = https(&addr, &made.cert, "GET /readyz", None, &[]);
@@ -439,6 +516,9 @@ fn tls_on_both_listeners_with_a_certificate_made_here() {
             grpc_filter(&mut client, Some(KEY_A)).await.ok()
         };
         let refused = tokio::time::timeout(Duration::from_secs(10), refused).await;
-        assert!(!matches!(refused, Ok(Some(_))), "plain text answered on the TLS port");
+        assert!(
+            !matches!(refused, Ok(Some(_))),
+            "plain text answered on the TLS port"
+        );
     });
 }

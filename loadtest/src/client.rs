@@ -48,9 +48,14 @@ pub struct Clients {
 pub struct WithKey(Option<tonic::metadata::MetadataValue<tonic::metadata::Ascii>>);
 
 impl tonic::service::Interceptor for WithKey {
-    fn call(&mut self, mut request: tonic::Request<()>) -> Result<tonic::Request<()>, tonic::Status> {
+    fn call(
+        &mut self,
+        mut request: tonic::Request<()>,
+    ) -> Result<tonic::Request<()>, tonic::Status> {
         if let Some(value) = &self.0 {
-            request.metadata_mut().insert("authorization", value.clone());
+            request
+                .metadata_mut()
+                .insert("authorization", value.clone());
         }
         Ok(request)
     }
@@ -75,7 +80,10 @@ impl Clients {
             headers.insert(reqwest::header::AUTHORIZATION, value);
         }
         let metadata = bearer
-            .map(|b| b.parse().map_err(|_| "the API key must be printable ASCII".to_string()))
+            .map(|b| {
+                b.parse()
+                    .map_err(|_| "the API key must be printable ASCII".to_string())
+            })
             .transpose()?;
         let http = reqwest::Client::builder()
             .pool_max_idle_per_host(64)

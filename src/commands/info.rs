@@ -4,8 +4,8 @@ use clap::Args;
 use hybridpf_model::HybridPfConfig;
 use hybridpf_model::weights::ModelMeta;
 
-use crate::models::Backend;
 use crate::files::CliError;
+use crate::models::Backend;
 
 #[derive(Args)]
 pub struct InfoArgs {

@@ -87,8 +87,7 @@ fn fingerprint(digest: &[u8; 32]) -> String {
 }
 
 fn checked(key: &str, origin: &str) -> Result<[u8; 32], KeyError> {
-    let ok = key.chars().count() >= MIN_KEY_CHARS
-        && key.bytes().all(|b| b.is_ascii_graphic());
+    let ok = key.chars().count() >= MIN_KEY_CHARS && key.bytes().all(|b| b.is_ascii_graphic());
     if ok {
         Ok(digest(key))
     } else {
@@ -109,7 +108,10 @@ fn read_key_file(path: &Path) -> Result<Vec<[u8; 32]>, KeyError> {
         if line.is_empty() || line.starts_with('#') {
             continue;
         }
-        keys.push(checked(line, &format!("{} line {}", path.display(), i + 1))?);
+        keys.push(checked(
+            line,
+            &format!("{} line {}", path.display(), i + 1),
+        )?);
     }
     if keys.is_empty() {
         return Err(KeyError::Empty(path.to_path_buf()));
@@ -181,9 +183,7 @@ impl ApiKeys {
             .filter(|(scheme, _)| scheme.eq_ignore_ascii_case("bearer"))
             .map(|(_, token)| token.trim());
         let Some(token) = token else {
-            return Err(refuse(
-                "the Authorization header must be `Bearer KEY`",
-            ));
+            return Err(refuse("the Authorization header must be `Bearer KEY`"));
         };
         let presented = digest(token);
         // Every key is compared, in constant time each.
@@ -195,7 +195,12 @@ impl ApiKeys {
         };
         self.fixed.iter().for_each(&mut consider);
         if let Some(file) = &self.file {
-            file.state.read().expect("key lock").0.iter().for_each(&mut consider);
+            file.state
+                .read()
+                .expect("key lock")
+                .0
+                .iter()
+                .for_each(&mut consider);
         }
         match matched {
             Some(known) => Ok(Caller::Key(fingerprint(&known))),
@@ -219,7 +224,11 @@ mod tests {
         let keys = ApiKeys::new(Some(KEY), None).unwrap().unwrap();
         let caller = keys.check(Some(&bearer(KEY))).unwrap();
         assert_eq!(caller, Caller::Key(fingerprint(&digest(KEY))));
-        assert_eq!(keys.check(Some(format!("bearer  {KEY}").as_bytes())).unwrap(), caller);
+        assert_eq!(
+            keys.check(Some(format!("bearer  {KEY}").as_bytes()))
+                .unwrap(),
+            caller
+        );
         for bad in [
             bearer("0123456789abcdef-kez"),
             bearer(""),
@@ -237,7 +246,10 @@ mod tests {
     #[test]
     fn no_key_given_requires_none_and_weak_keys_are_refused() {
         assert!(ApiKeys::new(None, None).unwrap().is_none());
-        assert!(matches!(ApiKeys::new(Some("short"), None), Err(KeyError::Weak(_))));
+        assert!(matches!(
+            ApiKeys::new(Some("short"), None),
+            Err(KeyError::Weak(_))
+        ));
         assert!(matches!(
             ApiKeys::new(Some("sixteen chars but spaces"), None),
             Err(KeyError::Weak(_))
@@ -268,13 +280,22 @@ mod tests {
 
         std::fs::write(&path, "# nothing yet\n").unwrap();
         keys.reload();
-        assert!(keys.check(Some(&bearer(new))).is_ok(), "an empty file keeps the keys");
+        assert!(
+            keys.check(Some(&bearer(new))).is_ok(),
+            "an empty file keeps the keys"
+        );
         std::fs::remove_file(&path).unwrap();
         keys.reload();
-        assert!(keys.check(Some(&bearer(new))).is_ok(), "a missing file keeps the keys");
+        assert!(
+            keys.check(Some(&bearer(new))).is_ok(),
+            "a missing file keeps the keys"
+        );
 
         std::fs::write(&path, "").unwrap();
-        assert!(matches!(ApiKeys::new(None, Some(&path)), Err(KeyError::Empty(_))));
+        assert!(matches!(
+            ApiKeys::new(None, Some(&path)),
+            Err(KeyError::Empty(_))
+        ));
     }
 
     #[test]
@@ -283,7 +304,10 @@ mod tests {
         assert!(a.may_see(Some("aa")));
         assert!(!b.may_see(Some("aa")));
         assert!(a.may_see(None), "a job made without keys is anyone's");
-        assert!(Caller::Anyone.may_see(Some("aa")), "no keys now: as before keys");
+        assert!(
+            Caller::Anyone.may_see(Some("aa")),
+            "no keys now: as before keys"
+        );
         assert_eq!(a.owner().as_deref(), Some("aa"));
         assert_eq!(Caller::Anyone.owner(), None);
     }

@@ -612,8 +612,14 @@ async fn create_job(
             .get(header::CONTENT_LENGTH)
             .and_then(|v| v.to_str().ok())
             .and_then(|v| v.parse::<u64>().ok());
-        jobs.submit(query.unwrap_or_default(), media_type, len, body, caller.owner())
-            .await
+        jobs.submit(
+            query.unwrap_or_default(),
+            media_type,
+            len,
+            body,
+            caller.owner(),
+        )
+        .await
     }
     .await;
     match result {

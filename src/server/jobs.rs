@@ -216,7 +216,13 @@ impl Jobs {
     /// Whether `caller` may see job `id`: to any other caller a job that is
     /// not theirs does not exist (404, as an unknown id).
     fn visible(&self, id: &str, caller: &Caller) -> bool {
-        caller.may_see(self.owners.lock().expect("jobs lock").get(id).map(String::as_str))
+        caller.may_see(
+            self.owners
+                .lock()
+                .expect("jobs lock")
+                .get(id)
+                .map(String::as_str),
+        )
     }
 
     /// Job `id`'s record, if `caller` may see it.
@@ -319,7 +325,10 @@ impl Jobs {
             attempts: 0,
         };
         if let Some(owner) = owner {
-            self.owners.lock().expect("jobs lock").insert(id.clone(), owner);
+            self.owners
+                .lock()
+                .expect("jobs lock")
+                .insert(id.clone(), owner);
         }
         self.records
             .lock()

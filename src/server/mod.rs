@@ -24,8 +24,8 @@ use hybridpf_model::StepSchedule;
 use tokio::net::TcpListener;
 use tracing::info;
 
-use crate::models::Backend;
 use crate::files::CliError;
+use crate::models::Backend;
 use state::{AppState, Limits};
 
 #[derive(Args, Debug, Clone, serde::Serialize)]
@@ -204,11 +204,7 @@ async fn serve(args: ServeArgs) -> Result<(), CliError> {
         (Some(cert), Some(key)) => Some(tls::TlsFiles::load(cert, key)?),
         _ => None,
     };
-    info!(
-        api_key = keys.is_some(),
-        tls = tls.is_some(),
-        "access"
-    );
+    info!(api_key = keys.is_some(), tls = tls.is_some(), "access");
 
     let http_listener = TcpListener::bind(args.http)
         .await

@@ -136,7 +136,10 @@ fn with_access(mut api: OpenApi) -> OpenApi {
     use utoipa::openapi::{ContentBuilder, Ref, RefOr, ResponseBuilder};
     api.components
         .get_or_insert_with(Default::default)
-        .add_security_scheme("api_key", SecurityScheme::Http(Http::new(HttpAuthScheme::Bearer)));
+        .add_security_scheme(
+            "api_key",
+            SecurityScheme::Http(Http::new(HttpAuthScheme::Bearer)),
+        );
     let unauthenticated = ResponseBuilder::new()
         .description(
             "The server requires an API key (`--api-key`) and the request has none, or one it \

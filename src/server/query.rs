@@ -29,9 +29,7 @@ impl ClassList {
     }
 }
 
-pub fn parse_query(
-    query: Option<&str>,
-) -> Result<(FilterOptions, FileOptions), ServiceError> {
+pub fn parse_query(query: Option<&str>) -> Result<(FilterOptions, FileOptions), ServiceError> {
     let mut options = FilterOptions::default();
     let mut file = FileOptions::default();
     let number = |key: &str, value: &str| -> Result<f64, ServiceError> {
@@ -120,4 +118,3 @@ pub fn parse_query(
     options.check()?;
     Ok((options, file))
 }
-

@@ -167,7 +167,9 @@ async fn admission_fails_fast_when_full_and_refuses_oversize_clouds() {
         patch_size: 50,
         coverage: 2.0,
     };
-    let planned = hybridpf_engine::PatchPlan::new(&cloud(500, 1), &config).patches.len();
+    let planned = hybridpf_engine::PatchPlan::new(&cloud(500, 1), &config)
+        .patches
+        .len();
     assert_eq!(s.engine.patches_in_flight(), planned);
     let t = Instant::now();
     let second = s.engine.filter(cloud(500, 2), schedule.clone(), None).await;

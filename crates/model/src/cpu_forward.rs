@@ -54,7 +54,11 @@ fn encoder(encoder: &FeatureEncoder, input: &Rows, graph1: &[i32]) -> Rows {
 
 /// [`EdgeConvDecoder::forward`].
 fn edge_decoder(decoder: &EdgeConvDecoder, features: &Rows) -> Rows {
-    let d1 = edge_conv_rows(&decoder.dec1.weights(), features, &knn_rows(features, decoder.k));
+    let d1 = edge_conv_rows(
+        &decoder.dec1.weights(),
+        features,
+        &knn_rows(features, decoder.k),
+    );
     let d2 = edge_conv_rows(&decoder.dec2.weights(), &d1, &knn_rows(&d1, decoder.k));
     linear_rows(&decoder.head, &d2)
 }

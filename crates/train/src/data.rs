@@ -377,17 +377,13 @@ pub struct Batch {
     pub drawn: Vec<DrawnPatch>,
 }
 
-/// One patch's draw: its shape, noise level and time.
+/// One patch's draw: its shape and noise level.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DrawnPatch {
     /// Index into the shapes the batch was drawn from.
     pub shape: usize,
     /// The noise level σ at the patch's seed (0: clean).
     pub sigma: f32,
-    pub kind: NoiseKind,
-    /// Whether the level changes across the patch.
-    pub graded: bool,
-    pub t: f32,
 }
 
 /// Draws batch number `index` of a run seeded with `seed`: the same batch
@@ -444,9 +440,6 @@ fn draw_patch(
             .position(|s| std::ptr::eq(s, shape))
             .expect("picked from the shapes"),
         sigma: 0.0,
-        kind: NoiseKind::Gaussian,
-        graded: false,
-        t: 0.0,
     };
     let clean = &shape.clouds[rng.random_range(0..shape.clouds.len())];
     let n = clean.len();
@@ -454,8 +447,6 @@ fn draw_patch(
     let (noisy, seed) = match noise.draw_mixed(rng) {
         Some(patch) => {
             drawn.sigma = patch.sigma;
-            drawn.kind = patch.kind;
-            drawn.graded = patch.gradient != [0.0; 3];
             // The seed first: a graded level is centred on it.
             let seed = rng.random_range(0..n);
             (mixed_noise(clean, clean[seed], patch, rng), seed)
@@ -494,7 +485,6 @@ fn draw_patch(
     order.sort_unstable_by(cmp);
 
     let t: f32 = rng.random_range(1e-8..1.0);
-    drawn.t = t;
     let centre = [0, 1, 2].map(|a| t * clean[seed][a] + (1.0 - t) * s[a]);
     let scale: f32 = rng.random_range(0.8..1.2);
     let rotation = random_rotation(rng);

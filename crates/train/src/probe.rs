@@ -141,11 +141,17 @@ fn matched_distances(a: &[f32], b: &[f32], n: usize) -> Vec<f64> {
 }
 
 fn print_table(outcomes: &[Outcome]) {
-    println!("| σ at the seed | shapes | patches | x_t | x_t + score | ratio | worst ratio | moved farther |");
+    println!(
+        "| σ at the seed | shapes | patches | x_t | x_t + score | ratio | worst ratio | moved farther |"
+    );
     println!("|---|---|---|---|---|---|---|---|");
     let mut lower = -1.0f32;
     for (upper, label) in LEVELS {
-        for (kind, procedural) in [("meshes", Some(false)), ("procedural", Some(true)), ("all", None)] {
+        for (kind, procedural) in [
+            ("meshes", Some(false)),
+            ("procedural", Some(true)),
+            ("all", None),
+        ] {
             let cell: Vec<&Outcome> = outcomes
                 .iter()
                 .filter(|o| o.drawn.sigma > lower && o.drawn.sigma <= upper)
