@@ -23,6 +23,9 @@ pub enum CliError {
     Usage(String),
     #[error("{0}")]
     Pipeline(String),
+    /// The caller stopped the run (the Python extension, on Ctrl-C).
+    #[error("interrupted")]
+    Interrupted,
 }
 
 /// The `--input-format` / `--output-format` values.

@@ -1,14 +1,9 @@
 //! `hybridpf`: the point-cloud denoising service and its command-line tools.
 
-mod commands;
-mod files;
-mod models;
-mod render;
-mod server;
-
 use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
+use hybridpf::{commands, server};
 
 /// Inference frees and reallocates multi-megabyte buffers every layer; glibc
 /// returns them to the kernel and faults them back in each time.

@@ -201,6 +201,16 @@ fn the_spool_quota_is_kept() {
     let body = cloud(3000); // 36 KB
     let s = start(dir.path(), &["--jobs-quota-bytes", "60000"]);
     rt().block_on(async {
+        // No body is no job (found by the contract test once `classes=2%2C6` decoded).
+        let entries = || std::fs::read_dir(dir.path()).unwrap().count();
+        let before = entries();
+        let (status, _, err) = post(&format!("{}/v1/jobs?classes=2%2C6", s.http), Vec::new()).await;
+        assert_eq!(
+            (status, err["error_type"].as_str()),
+            (400, Some("malformed_input")),
+            "{err}"
+        );
+        assert_eq!(entries(), before, "nothing spooled");
         let mut big = body.clone();
         big.extend_from_slice(&body);
         let (status, _, err) = post(&format!("{}/v1/jobs", s.http), big).await;

@@ -1,17 +1,18 @@
+use std::cell::Cell;
 use std::io::IsTerminal;
 use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 use hybridpf_engine::{
-    Identity, ModelDenoiser, PatchConfig, PatchDenoiser, PlannedSteps, StepRule, TileConfig,
-    filter_positions_tiled,
+    DenoiseError, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, PlannedSteps, StepRule,
+    TileConfig, filter_positions_tiled,
 };
-use hybridpf_model::StepSchedule;
+use hybridpf_model::{PatchStep, StepSchedule};
 use hybridpf_pointcloud::outliers::{
     NOISE_CLASS, OutlierAction, OutlierOptions, StatisticalOutliers,
 };
 use hybridpf_pointcloud::ply::ReadLimits;
-use hybridpf_pointcloud::{Encoding, Format as CloudFormat};
+use hybridpf_pointcloud::{CloudFile, Encoding, Format as CloudFormat};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::files::{CliError, parse_format, read_cloud, write_cloud};
@@ -176,22 +177,142 @@ impl FilterArgs {
     }
 }
 
+/// What a filter run tells its caller, and how the caller stops it: the
+/// CLI draws a bar on a terminal and prints notes to stderr; the Python
+/// extension calls back into Python, logs the notes and stops on Ctrl-C.
+pub trait Progress {
+    /// The network is about to run on `points` points, counting its work
+    /// in `unit` ("patches", or "points" of finished tiles).
+    fn start(&mut self, unit: &'static str, points: usize);
+    /// `done` of `total` units are finished; `false` stops the run before
+    /// its next network batch, with [`CliError::Interrupted`].
+    fn advance(&mut self, done: usize, total: usize) -> bool;
+    /// The network has finished.
+    fn finish(&mut self);
+    /// One line for the user: the estimated noise, the outliers found, ...
+    fn note(&mut self, line: String);
+}
+
+/// The CLI's [`Progress`]: a bar on a terminal (none otherwise), notes on stderr.
+#[derive(Default)]
+pub struct TerminalProgress {
+    bar: Option<ProgressBar>,
+}
+
+impl Progress for TerminalProgress {
+    fn start(&mut self, unit: &'static str, points: usize) {
+        self.bar = Some(progress_bar(unit, points));
+    }
+
+    fn advance(&mut self, done: usize, total: usize) -> bool {
+        if let Some(bar) = &self.bar {
+            bar.set_length(total as u64);
+            bar.set_position(done as u64);
+        }
+        true
+    }
+
+    fn finish(&mut self) {
+        if let Some(bar) = self.bar.take() {
+            bar.finish_and_clear();
+        }
+    }
+
+    fn note(&mut self, line: String) {
+        eprintln!("{line}");
+    }
+}
+
+/// A denoiser that refuses its next batch once `stop` is set.
+struct Stoppable<'a> {
+    inner: &'a mut dyn PatchDenoiser,
+    stop: &'a Cell<bool>,
+}
+
+impl PatchDenoiser for Stoppable<'_> {
+    fn denoise(
+        &mut self,
+        patches: &[Vec<[f32; 3]>],
+        iterations: usize,
+        steps: &[PatchStep],
+    ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
+        if self.stop.get() {
+            return Err(DenoiseError::Backend("interrupted".into()));
+        }
+        self.inner.denoise(patches, iterations, steps)
+    }
+}
+
+/// Runs `work` with a denoiser and a progress callback that report to
+/// `progress` and stop when it asks; a run it stopped is
+/// [`CliError::Interrupted`] whatever error the engine made of it.
+pub(crate) fn run_stoppable<R>(
+    denoiser: &mut dyn PatchDenoiser,
+    progress: &mut dyn Progress,
+    work: impl FnOnce(&mut dyn PatchDenoiser, &mut dyn FnMut(usize, usize)) -> Result<R, CliError>,
+) -> Result<R, CliError> {
+    let stop = Cell::new(false);
+    let mut guarded = Stoppable {
+        inner: denoiser,
+        stop: &stop,
+    };
+    let result = work(&mut guarded, &mut |done, total| {
+        if !progress.advance(done, total) {
+            stop.set(true);
+        }
+    });
+    progress.finish();
+    if stop.get() {
+        return Err(CliError::Interrupted);
+    }
+    result
+}
+
 pub fn run(args: FilterArgs) -> Result<(), CliError> {
-    if args.patch_size == 0 || !(args.coverage.is_finite() && args.coverage > 0.0) {
-        return Err(CliError::Usage(
-            "--patch-size and --coverage must be positive".into(),
-        ));
+    run_with(&args, &mut TerminalProgress::default())
+}
+
+/// `hybridpf filter` reporting to `progress`.
+pub fn run_with(args: &FilterArgs, progress: &mut dyn Progress) -> Result<(), CliError> {
+    args.check()?;
+    if let Some(reader) = crate::commands::scene::streamed_input(args)? {
+        return crate::commands::scene::run(args, reader, progress);
     }
     let limits = ReadLimits {
         max_bytes: args.max_bytes,
         max_points: args.max_points,
         ..ReadLimits::default()
     };
-    let outlier_options = args.outlier_options()?;
-    if let Some(reader) = crate::commands::scene::streamed_input(&args)? {
-        return crate::commands::scene::run(&args, reader);
-    }
     let mut cloud = read_cloud(&args.input, &limits, args.input_format)?;
+    filter_cloud(args, &mut cloud, progress)?;
+    let report = write_cloud(
+        &args.output,
+        &cloud,
+        args.output_format,
+        args.format.map(Encoding::from),
+    )?;
+    if let Some(q) = report.filter(|q| q.unmovable > 0) {
+        progress.note(format!(
+            "{} of {} points moved by less than half the file's scale and kept their coordinates",
+            q.unmovable,
+            cloud.point_count()
+        ));
+    }
+    Ok(())
+}
+
+/// Filters `cloud` in place as `hybridpf filter` does between reading and
+/// writing: selects the points to filter (the outlier test, `--classes`),
+/// filters them in tiles, and puts them back (outliers classified or
+/// removed, displacements added). `args.input` and `args.output` name the
+/// cloud in error messages only.
+pub fn filter_cloud(
+    args: &FilterArgs,
+    cloud: &mut CloudFile,
+    progress: &mut dyn Progress,
+) -> Result<(), CliError> {
+    args.check()?;
+    let outlier_options = args.outlier_options()?;
     let total = cloud.point_count();
     let original = cloud.take_positions();
     let selection = cloud
@@ -203,15 +324,15 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
     let read = original.len();
     let (to_filter, original) = selection.split(original, args.emit.is_some());
     if args.classes.is_some() {
-        eprintln!(
+        progress.note(format!(
             "classes {:?}: {} of {} points selected",
             args.classes.as_deref().unwrap_or_default(),
             to_filter.len(),
             read
-        );
+        ));
     }
     let config = args.patch_config();
-    let (mut denoiser, rule) = args.denoiser()?;
+    let (mut denoiser, rule) = args.denoiser(progress)?;
     let tiles = args.tile_config();
     // One tile counts patches; several count points of finished cores.
     let unit = if tiles.max_points == 0 || to_filter.len() <= tiles.max_points {
@@ -219,25 +340,21 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
     } else {
         "points"
     };
-    let bar = progress_bar(unit, to_filter.len());
-    let (filtered, planned) = filter_positions_tiled(
-        &to_filter,
-        &config,
-        &tiles,
-        denoiser.as_mut(),
-        &rule,
-        args.batch,
-        &mut |done, total| {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
-        },
-    )
-    .map_err(|e| CliError::Pipeline(e.to_string()))?;
-    bar.finish_and_clear();
-    report_plans(&planned);
+    progress.start(unit, to_filter.len());
+    let (filtered, planned) = run_stoppable(denoiser.as_mut(), progress, |denoiser, advance| {
+        filter_positions_tiled(
+            &to_filter, &config, &tiles, denoiser, &rule, args.batch, advance,
+        )
+        .map_err(|e| CliError::Pipeline(e.to_string()))
+    })?;
+    if let Some(line) = plans_summary(&planned) {
+        progress.note(line);
+    }
     let skipped = total - read;
     if skipped > 0 {
-        eprintln!("{skipped} points without finite coordinates were kept as they were");
+        progress.note(format!(
+            "{skipped} points without finite coordinates were kept as they were"
+        ));
     }
     let report = cloud
         .apply_filtered(
@@ -253,31 +370,29 @@ pub fn run(args: FilterArgs) -> Result<(), CliError> {
         })?;
     match outlier_options.action {
         OutlierAction::Keep => {}
-        OutlierAction::Classify => eprintln!(
+        OutlierAction::Classify => progress.note(format!(
             "outliers: {} of {} points classified {} (left in place, not filtered)",
             report.outliers, read, outlier_options.class
-        ),
-        OutlierAction::Remove => {
-            eprintln!("outliers: {} of {} points removed", report.removed, read)
-        }
-    }
-    let report = write_cloud(
-        &args.output,
-        &cloud,
-        args.output_format,
-        args.format.map(Encoding::from),
-    )?;
-    if let Some(q) = report.filter(|q| q.unmovable > 0) {
-        eprintln!(
-            "{} of {} points moved by less than half the file's scale and kept their coordinates",
-            q.unmovable,
-            cloud.point_count()
-        );
+        )),
+        OutlierAction::Remove => progress.note(format!(
+            "outliers: {} of {} points removed",
+            report.removed, read
+        )),
     }
     Ok(())
 }
 
 impl FilterArgs {
+    /// The checks of options that clap's parsers cannot make alone.
+    fn check(&self) -> Result<(), CliError> {
+        if self.patch_size == 0 || !(self.coverage.is_finite() && self.coverage > 0.0) {
+            return Err(CliError::Usage(
+                "--patch-size and --coverage must be positive".into(),
+            ));
+        }
+        self.outlier_options().map(|_| ())
+    }
+
     pub(crate) fn patch_config(&self) -> PatchConfig {
         PatchConfig {
             patch_size: self.patch_size,
@@ -293,7 +408,10 @@ impl FilterArgs {
     }
 
     /// The model (or none, for `--iterations 0`) and how it steps.
-    pub(crate) fn denoiser(&self) -> Result<(Box<dyn PatchDenoiser>, StepRule), CliError> {
+    pub(crate) fn denoiser(
+        &self,
+        progress: &mut dyn Progress,
+    ) -> Result<(Box<dyn PatchDenoiser>, StepRule), CliError> {
         if self.iterations == Some(0) {
             return Ok((
                 Box::new(Identity),
@@ -305,10 +423,10 @@ impl FilterArgs {
         }
         let (model, meta, device) = crate::models::load_on(self.backend, self.model.as_deref())?;
         if meta.placeholder {
-            eprintln!(
+            progress.note(format!(
                 "warning: the model is a placeholder, not a trained denoiser ({})",
                 meta.provenance
-            );
+            ));
         }
         let rule = match self.alpha {
             Alpha::Fixed(alpha) => StepRule::Fixed(StepSchedule {
@@ -344,20 +462,21 @@ pub(crate) fn progress_bar(unit: &str, points: usize) -> ProgressBar {
 
 /// The summary line of `alpha=auto`: the estimated noise, per tile or for
 /// the cloud.
-pub(crate) fn report_plans(planned: &[PlannedSteps]) {
+pub(crate) fn plans_summary(planned: &[PlannedSteps]) -> Option<String> {
     if planned.len() > 1 {
         let levels: Vec<f64> = planned.iter().filter_map(|p| p.cloud_level).collect();
-        if !levels.is_empty() {
-            let lo = levels.iter().copied().fold(f64::INFINITY, f64::min);
-            let hi = levels.iter().copied().fold(0.0, f64::max);
-            eprintln!(
-                "alpha=auto: {} tiles, estimated noise {:.2}–{:.2} % of a tile's bounding radius, {} patches",
-                planned.len(),
-                lo * 100.0,
-                hi * 100.0,
-                planned.iter().map(|p| p.steps.len()).sum::<usize>()
-            );
+        if levels.is_empty() {
+            return None;
         }
+        let lo = levels.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = levels.iter().copied().fold(0.0, f64::max);
+        Some(format!(
+            "alpha=auto: {} tiles, estimated noise {:.2}–{:.2} % of a tile's bounding radius, {} patches",
+            planned.len(),
+            lo * 100.0,
+            hi * 100.0,
+            planned.iter().map(|p| p.steps.len()).sum::<usize>()
+        ))
     } else if let Some((planned, level)) =
         planned.first().and_then(|p| p.cloud_level.map(|l| (p, l)))
     {
@@ -380,13 +499,15 @@ pub(crate) fn report_plans(planned: &[PlannedSteps]) {
         } else {
             String::new()
         };
-        eprintln!(
+        Some(format!(
             "alpha=auto: estimated noise {:.2} % of the bounding radius ({:.2}–{:.2} % over {} patches), median α {:.2}, {velocity}{score}{kept}",
             level * 100.0,
             lo * 100.0,
             hi * 100.0,
             planned.steps.len(),
             planned.median_alpha(),
-        );
+        ))
+    } else {
+        None
     }
 }

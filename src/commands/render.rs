@@ -51,6 +51,54 @@ fn parse_size(s: &str) -> Option<(usize, usize)> {
 
 pub fn run(args: RenderArgs) -> Result<(), CliError> {
     let started = Instant::now();
+    let limits = ReadLimits {
+        max_bytes: usize::MAX,
+        max_header_bytes: 1 << 20,
+        max_points: 50_000_000,
+    };
+    let input = read_cloud(&args.input, &limits, None)?;
+    let filtered = match &args.compare {
+        Some(path) => Some(read_cloud(path, &limits, None)?),
+        None => None,
+    };
+    if let Some(f) = &filtered
+        && f.positions().len() != input.positions().len()
+    {
+        return Err(CliError::Usage(format!(
+            "{} has {} points and {} has {}: --compare needs the same points in the same order",
+            args.input.display(),
+            input.positions().len(),
+            args.compare.as_deref().unwrap_or(&args.input).display(),
+            f.positions().len()
+        )));
+    }
+    let image = picture(
+        input.positions(),
+        filtered.as_ref().map(|f| f.positions()),
+        &args,
+    )?;
+    let bytes = image.encode_png().map_err(CliError::Pipeline)?;
+    std::fs::write(&args.output, bytes).map_err(|source| CliError::Io {
+        path: args.output.clone(),
+        source,
+    })?;
+    eprintln!(
+        "{}: {}x{} in {:.2} s",
+        args.output.display(),
+        image.width,
+        image.height,
+        started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// The picture `run` writes, of `input` alone or beside `filtered` (the
+/// same points in the same order), drawn as `args` says (its paths unused).
+pub fn picture(
+    input: &[[f64; 3]],
+    filtered: Option<&[[f64; 3]]>,
+    args: &RenderArgs,
+) -> Result<Image, CliError> {
     let (w, h) = parse_size(&args.size).ok_or_else(|| {
         CliError::Usage(format!(
             "--size {:?}: want WIDTHxHEIGHT, 16 to 8192 each",
@@ -65,65 +113,41 @@ pub fn run(args: RenderArgs) -> Result<(), CliError> {
     if args.point_size.is_some_and(|p| !(1..=32).contains(&p)) {
         return Err(CliError::Usage("--point-size must be 1 to 32".into()));
     }
-    let limits = ReadLimits {
-        max_bytes: usize::MAX,
-        max_header_bytes: 1 << 20,
-        max_points: 50_000_000,
-    };
-    let input = read_cloud(&args.input, &limits, None)?;
     let view = View {
         azimuth_deg: args.azimuth,
         elevation_deg: args.elevation,
     };
-    let image = match &args.compare {
+    match filtered {
         None => {
-            let camera = Camera::framing(&[input.positions()], view, w, h)
+            let camera = Camera::framing(&[input], view, w, h)
                 .ok_or_else(|| CliError::Usage("the cloud is empty".into()))?;
             let px = args
                 .point_size
-                .unwrap_or_else(|| auto_point_px(input.positions().len(), w, h));
+                .unwrap_or_else(|| auto_point_px(input.len(), w, h));
             // One cloud: coloured by height along the view's up axis.
-            let (lo, hi) =
-                hybridpf_pointcloud::cloud::bounds(input.positions()).expect("non-empty");
+            let (lo, hi) = hybridpf_pointcloud::cloud::bounds(input).expect("non-empty");
             let span = (hi[2] - lo[2]).max(1e-12);
-            let pts = input.positions();
-            render_panel(
-                pts,
-                |i| args.colormap.at(0.15 + 0.7 * (pts[i][2] - lo[2]) / span),
+            Ok(render_panel(
+                input,
+                |i| args.colormap.at(0.15 + 0.7 * (input[i][2] - lo[2]) / span),
                 &camera,
                 w,
                 h,
                 px,
                 BACKGROUND,
-            )
+            ))
         }
-        Some(path) => {
-            let filtered = read_cloud(path, &limits, None)?;
-            if filtered.positions().len() != input.positions().len() {
+        Some(filtered) => {
+            if filtered.len() != input.len() {
                 return Err(CliError::Usage(format!(
-                    "{} has {} points and {} has {}: --compare needs the same points in the same order",
-                    args.input.display(),
-                    input.positions().len(),
-                    path.display(),
-                    filtered.positions().len()
+                    "the filtered cloud has {} points and the input {}: a comparison needs the same points in the same order",
+                    filtered.len(),
+                    input.len()
                 )));
             }
-            compare(input.positions(), filtered.positions(), &args, view, w, h)?
+            compare(input, filtered, args, view, w, h)
         }
-    };
-    let bytes = image.encode_png().map_err(CliError::Pipeline)?;
-    std::fs::write(&args.output, bytes).map_err(|source| CliError::Io {
-        path: args.output.clone(),
-        source,
-    })?;
-    eprintln!(
-        "{}: {}x{} in {:.2} s",
-        args.output.display(),
-        image.width,
-        image.height,
-        started.elapsed().as_secs_f64()
-    );
-    Ok(())
+    }
 }
 
 fn compare(

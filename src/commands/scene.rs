@@ -12,7 +12,7 @@ use hybridpf_pointcloud::FormatError;
 use hybridpf_pointcloud::las::{LasError, LasFileReader, LasFileWriter};
 use hybridpf_pointcloud::outliers::OutlierAction;
 
-use super::filter::{FilterArgs, Stream, progress_bar, report_plans};
+use super::filter::{FilterArgs, Progress, Stream, plans_summary, run_stoppable};
 use crate::files::CliError;
 
 /// Clouds above this many points stream under `--stream auto`.
@@ -133,10 +133,14 @@ impl PointSource for LasSource<'_> {
     }
 }
 
-pub fn run(args: &FilterArgs, mut reader: LasFileReader) -> Result<(), CliError> {
+pub fn run(
+    args: &FilterArgs,
+    mut reader: LasFileReader,
+    progress: &mut dyn Progress,
+) -> Result<(), CliError> {
     let config = args.patch_config();
     let tiles = args.tile_config();
-    let (mut denoiser, rule) = args.denoiser()?;
+    let (mut denoiser, rule) = args.denoiser(progress)?;
     let scratch: PathBuf = match &args.scratch_dir {
         Some(d) => d.clone(),
         None => match args.output.parent() {
@@ -145,47 +149,47 @@ pub fn run(args: &FilterArgs, mut reader: LasFileReader) -> Result<(), CliError>
         },
     };
     let total = reader.point_count();
-    eprintln!(
+    progress.note(format!(
         "streaming {total} points in tiles of at most {} (scratch files in {})",
         tiles.max_points,
         scratch.display()
-    );
-    let bar = progress_bar("points", total as usize);
+    ));
+    progress.start("points", total as usize);
     let mut source = LasSource {
         reader: &mut reader,
         classes: args.classes.as_deref(),
         records: Vec::new(),
     };
-    let scene = filter_scene(
-        &mut source,
-        &scratch,
-        &config,
-        &tiles,
-        denoiser.as_mut(),
-        &rule,
-        args.batch,
-        &mut |done, total| {
-            bar.set_length(total as u64);
-            bar.set_position(done as u64);
-        },
-    )
-    .map_err(|e| match e {
-        SceneError::Source(m) => CliError::Format {
-            path: args.input.clone(),
-            source: FormatError::Las(LasError::Io(m)),
-        },
-        e => CliError::Pipeline(e.to_string()),
+    let scene = run_stoppable(denoiser.as_mut(), progress, |denoiser, advance| {
+        filter_scene(
+            &mut source,
+            &scratch,
+            &config,
+            &tiles,
+            denoiser,
+            &rule,
+            args.batch,
+            advance,
+        )
+        .map_err(|e| match e {
+            SceneError::Source(m) => CliError::Format {
+                path: args.input.clone(),
+                source: FormatError::Las(LasError::Io(m)),
+            },
+            e => CliError::Pipeline(e.to_string()),
+        })
     })?;
-    bar.finish_and_clear();
     if args.classes.is_some() {
-        eprintln!(
+        progress.note(format!(
             "classes {:?}: {} of {} points selected",
             args.classes.as_deref().unwrap_or_default(),
             scene.selected,
             scene.points
-        );
+        ));
     }
-    report_plans(&scene.planned);
+    if let Some(line) = plans_summary(&scene.planned) {
+        progress.note(line);
+    }
 
     let compressed = output_format(args, &reader) == Some(CloudFormat::Laz);
     reader.rewind().map_err(|e| las_error(&args.input, e))?;
@@ -212,10 +216,10 @@ pub fn run(args: &FilterArgs, mut reader: LasFileReader) -> Result<(), CliError>
     }
     let q = writer.finish().map_err(|e| las_error(&args.output, e))?;
     if q.unmovable > 0 {
-        eprintln!(
+        progress.note(format!(
             "{} of {} points moved by less than half the file's scale and kept their coordinates",
             q.unmovable, total
-        );
+        ));
     }
     Ok(())
 }

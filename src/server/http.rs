@@ -441,14 +441,12 @@ async fn points(
 /// `origin=x,y,z` (the only parameter of `/v1/points`).
 fn parse_origin(query: Option<&str>) -> Result<Option<[f64; 3]>, ServiceError> {
     let mut origin = None;
-    for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
-        let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
+    for (key, value) in crate::server::query::pairs(query) {
         if key != "origin" {
             return Err(ServiceError::Malformed(format!(
                 "unknown query parameter '{key}'"
             )));
         }
-        let value = value.replace("%2C", ",").replace("%2c", ",");
         let c: Vec<f64> = value
             .split(',')
             .map(|c| c.trim().parse::<f64>().ok().filter(|v| v.is_finite()))

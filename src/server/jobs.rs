@@ -293,6 +293,12 @@ impl Jobs {
                         .map_err(|e| ServiceError::Internal(format!("job spool: {e}")))?;
                 }
             }
+            if n == 0 {
+                // As /filter refuses it: there is no cloud to run.
+                return Err(ServiceError::Malformed(
+                    "the body is empty: send a PLY, LAS, LAZ or PCD cloud".into(),
+                ));
+            }
             file.sync_all()
                 .await
                 .map_err(|e| ServiceError::Internal(format!("job spool: {e}")))?;

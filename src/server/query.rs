@@ -29,6 +29,14 @@ impl ClassList {
     }
 }
 
+/// The query's `key=value` pairs, percent- and `+`-decoded as HTML forms
+/// and `URLSearchParams` encode them (`classes=2%2C6` is `classes=2,6`).
+pub fn pairs(
+    query: Option<&str>,
+) -> impl Iterator<Item = (std::borrow::Cow<'_, str>, std::borrow::Cow<'_, str>)> {
+    form_urlencoded::parse(query.unwrap_or("").as_bytes())
+}
+
 pub fn parse_query(query: Option<&str>) -> Result<(FilterOptions, FileOptions), ServiceError> {
     let mut options = FilterOptions::default();
     let mut file = FileOptions::default();
@@ -41,8 +49,8 @@ pub fn parse_query(query: Option<&str>) -> Result<(FilterOptions, FileOptions), 
                 ServiceError::Malformed(format!("{key} '{value}' is not a non-negative number"))
             })
     };
-    for pair in query.unwrap_or("").split('&').filter(|p| !p.is_empty()) {
-        let (key, value) = pair.split_once('=').unwrap_or((pair, ""));
+    for (key, value) in pairs(query) {
+        let (key, value) = (key.as_ref(), value.as_ref());
         match key {
             "alpha" if value == "auto" => options.alpha = None,
             "alpha" => {
@@ -117,4 +125,29 @@ pub fn parse_query(query: Option<&str>) -> Result<(FilterOptions, FileOptions), 
     }
     options.check()?;
     Ok((options, file))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::parse_query;
+
+    #[test]
+    fn values_are_decoded_as_clients_encode_them() {
+        // URLSearchParams and urllib encode ',' and '+'.
+        let (options, file) =
+            parse_query(Some("classes=2%2C6&outlier_multiplier=1e%2B0&alpha=0.5")).unwrap();
+        assert_eq!(file.classes.unwrap().as_slice(), &[2, 6]);
+        assert_eq!(file.outliers.test.multiplier, 1.0);
+        assert_eq!(options.alpha, Some(0.5));
+        let (_, file) = parse_query(Some("classes=2,6")).unwrap();
+        assert_eq!(file.classes.unwrap().as_slice(), &[2, 6]);
+        assert!(
+            parse_query(Some("clas%73es=2")).is_ok(),
+            "keys are decoded too"
+        );
+        assert!(
+            parse_query(Some("classes=2%2")).is_err(),
+            "a broken escape is no class code"
+        );
+    }
 }

@@ -12,12 +12,14 @@
 mod convert;
 mod error;
 mod extra;
+mod fields;
 mod header;
 mod read;
 mod stream;
 mod write;
 
 pub use error::LasError;
+pub use fields::FieldValues;
 pub use header::{LasHeader, POINT_FORMAT_SIZES};
 pub use read::read_las;
 pub use stream::{LasFileReader, LasFileWriter};

@@ -1,0 +1,39 @@
+# Type stubs of the Rust extension (python/src/). Coordinates cross as
+# N x 3 little-endian float64 bytes; the public, documented API is the
+# wrappers in __init__.py.
+from typing import Any, Callable, Optional
+
+__version__: str
+
+Progress = Callable[[int, int, str], Any]
+Note = Callable[[str], Any]
+
+class CloudFile:
+    """A cloud file as read (the native half of hybridpf.Cloud)."""
+
+    @property
+    def format(self) -> str: ...
+    def __len__(self) -> int: ...
+    def xyz(self) -> bytes: ...
+    def fields(self) -> list[tuple[str, str, bytes]]: ...
+    def write(
+        self, path: str, xyz: bytes, format: Optional[str] = None, encoding: Optional[str] = None
+    ) -> None: ...
+
+def denoise(
+    xyz: bytes, argv: list[str], progress: Optional[Progress] = None, note: Optional[Note] = None
+) -> bytes: ...
+def filter_file(
+    argv: list[str], progress: Optional[Progress] = None, note: Optional[Note] = None
+) -> None: ...
+def estimate_noise(xyz: bytes, per_patch: bool = False, patch_size: int = 1000) -> Any: ...
+def render(before: bytes, after: Optional[bytes], argv: list[str]) -> bytes: ...
+def model_info() -> str: ...
+def read(path: str, format: Optional[str] = None) -> CloudFile: ...
+def write_xyz(
+    path: str,
+    xyz: bytes,
+    dtype: str,
+    format: Optional[str] = None,
+    encoding: Optional[str] = None,
+) -> None: ...
