@@ -141,8 +141,7 @@ pub fn write_xyz(
 }
 
 fn parse_format(s: &str) -> PyResult<Format> {
-    Format::parse(s)
-        .ok_or_else(|| PyValueError::new_err(format!("format {s:?} is not ply, las, laz or pcd")))
+    hybridpf::files::parse_format(s).map_err(PyValueError::new_err)
 }
 
 fn parse_encoding(s: &str) -> PyResult<Encoding> {

@@ -61,17 +61,6 @@ pub fn run(args: RenderArgs) -> Result<(), CliError> {
         Some(path) => Some(read_cloud(path, &limits, None)?),
         None => None,
     };
-    if let Some(f) = &filtered
-        && f.positions().len() != input.positions().len()
-    {
-        return Err(CliError::Usage(format!(
-            "{} has {} points and {} has {}: --compare needs the same points in the same order",
-            args.input.display(),
-            input.positions().len(),
-            args.compare.as_deref().unwrap_or(&args.input).display(),
-            f.positions().len()
-        )));
-    }
     let image = picture(
         input.positions(),
         filtered.as_ref().map(|f| f.positions()),
