@@ -198,6 +198,20 @@ pub struct EdgeWeights<'a> {
 /// projections as a dozen tensor ops, each allocating and zeroing its
 /// output (a fifth of a 10K filter run's profile).
 pub fn edge_conv_rows(conv: &EdgeWeights, h: &Rows, graph: &[i32]) -> Rows {
+    edge_conv_rows_at(conv, h, graph, None)
+}
+
+/// [`edge_conv_rows`] for the points `at` alone (indices into all of `h`'s
+/// B·N rows, `b · N + i`), as one patch of `at.len()` rows in that order:
+/// the per-node projections of every point (neighbours need them), the
+/// per-edge part, nearly all of the cost, only at the points asked for.
+/// `None`: every point, `h`'s shape.
+pub fn edge_conv_rows_at(
+    conv: &EdgeWeights,
+    h: &Rows,
+    graph: &[i32],
+    at: Option<&[usize]>,
+) -> Rows {
     let Rows { b, n, c: c_in, .. } = *h;
     let k = graph.len() / (b * n);
     assert_eq!(graph.len(), b * n * k, "one graph row per point");
@@ -259,17 +273,51 @@ pub fn edge_conv_rows(conv: &EdgeWeights, h: &Rows, graph: &[i32]) -> Rows {
                     }
                 }
             });
+        let Some(at) = at else {
+            let values = edge_max(
+                centre,
+                neighbour,
+                graph,
+                [b, n, k, c],
+                conv.edge_down,
+                conv.edge_out,
+                conv.activation,
+                node,
+            );
+            return Rows { values, b, n, c };
+        };
+        // The chosen points as one patch over all of the batch's rows: their
+        // centre and self rows gathered, their neighbours' indices made
+        // absolute (patch · N + j).
+        let rows_of = |values: &[f32], width: usize| -> Vec<f32> {
+            at.iter()
+                .flat_map(|&r| &values[r * width..(r + 1) * width])
+                .copied()
+                .collect()
+        };
+        let absolute: Vec<i32> = at
+            .iter()
+            .flat_map(|&r| {
+                let patch = (r / n * n) as i32;
+                graph[r * k..(r + 1) * k].iter().map(move |&j| patch + j)
+            })
+            .collect();
         let values = edge_max(
-            centre,
+            &rows_of(centre, c),
             neighbour,
-            graph,
-            [b, n, k, c],
+            &absolute,
+            [1, at.len(), k, c],
             conv.edge_down,
             conv.edge_out,
             conv.activation,
-            node,
+            &rows_of(node, c),
         );
-        Rows { values, b, n, c }
+        Rows {
+            values,
+            b: 1,
+            n: at.len(),
+            c,
+        }
     })
 }
 
@@ -467,6 +515,32 @@ mod tests {
     use super::*;
     use crate::{HybridPf, HybridPfConfig};
     use burn::tensor::Distribution;
+
+    #[test]
+    fn a_layer_at_some_points_is_those_rows_of_the_layer() {
+        let device = Device::flex();
+        let model = HybridPfConfig::lite().init(&device);
+        let conv = &model.long_encoder.conv2;
+        let h = Rows::from_tensor(Tensor::<3>::random(
+            [3, 60, 32],
+            Distribution::Normal(0.0, 1.0),
+            &device,
+        ));
+        let graph = crate::knn::knn_rows(&h, 10);
+        let all = edge_conv_rows(&conv.weights(), &h, &graph);
+        let at = [0, 59, 60, 61, 125, 179, 7, 7];
+        let some = edge_conv_rows_at(&conv.weights(), &h, &graph, Some(&at));
+        assert_eq!((some.b, some.n, some.c), (1, at.len(), all.c));
+        for (got, &r) in some.values.chunks_exact(all.c).zip(&at) {
+            let want = &all.values[r * all.c..(r + 1) * all.c];
+            for (a, b) in got.iter().zip(want) {
+                assert!(
+                    (a - b).abs() <= 1e-5 * b.abs().max(1.0),
+                    "row {r}: {a} vs {b}"
+                );
+            }
+        }
+    }
 
     #[test]
     fn the_fused_kernel_matches_the_tensor_ops() {

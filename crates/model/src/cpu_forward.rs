@@ -6,11 +6,11 @@
 
 use burn::prelude::*;
 
-use crate::cpu::{Rows, edge_conv_rows, linear_rows};
+use crate::cpu::{Rows, edge_conv_rows, edge_conv_rows_at, linear_rows};
 use crate::decoder::EdgeConvDecoder;
 use crate::encoder::FeatureEncoder;
 use crate::knn::knn_rows;
-use crate::network::HybridPf;
+use crate::network::{HybridPf, LongFront};
 
 /// The score s(x, E_L(x)) of `x` [B, N, 3].
 pub fn score(model: &HybridPf, x: Tensor<3>) -> Tensor<3> {
@@ -48,8 +48,64 @@ fn long_rows(model: &HybridPf, x: &Rows) -> (Rows, Vec<i32>) {
 fn encoder(encoder: &FeatureEncoder, input: &Rows, graph1: &[i32]) -> Rows {
     let h1 = edge_conv_rows(&encoder.conv1.weights(), input, graph1);
     let h2 = edge_conv_rows(&encoder.conv2.weights(), &h1, &knn_rows(&h1, encoder.k));
+    third_layer_rows(encoder, &h1, &h2, None)
+}
+
+/// An encoder's third layer on its first two layers' outputs, its graph
+/// built on `h2`; at the points `at` alone where given ([`edge_conv_rows_at`]).
+pub fn third_layer_rows(
+    encoder: &FeatureEncoder,
+    h1: &Rows,
+    h2: &Rows,
+    at: Option<&[usize]>,
+) -> Rows {
+    let graph3 = knn_rows(h2, encoder.k3);
+    edge_conv_rows_at(&encoder.conv3.weights(), &h1.cat(h2), &graph3, at)
+}
+
+/// [`LongFront`] on host rows: what a training step whose E_L first two
+/// layers are frozen takes from the batch producer's thread.
+pub struct LongFrontRows {
+    pub graph1: Vec<i32>,
+    pub h1: Rows,
+    pub graph2: Vec<i32>,
+    pub h2: Rows,
+    pub graph3: Vec<i32>,
+}
+
+/// [`HybridPf::long_front`] with the CPU kernels (`x` [B, N, 3] on host rows).
+pub fn long_front_rows(model: &HybridPf, x: &Rows) -> LongFrontRows {
+    let encoder = &model.long_encoder;
+    let graph1 = knn_rows(x, model.k);
+    let h1 = edge_conv_rows(&encoder.conv1.weights(), x, &graph1);
+    let graph2 = knn_rows(&h1, encoder.k);
+    let h2 = edge_conv_rows(&encoder.conv2.weights(), &h1, &graph2);
     let graph3 = knn_rows(&h2, encoder.k3);
-    edge_conv_rows(&encoder.conv3.weights(), &h1.cat(&h2), &graph3)
+    LongFrontRows {
+        graph1,
+        h1,
+        graph2,
+        h2,
+        graph3,
+    }
+}
+
+impl LongFrontRows {
+    /// The tensors of [`HybridPf::forward_from_long_front`] on `device`.
+    pub fn to_tensors(&self, device: &Device) -> LongFront {
+        let (b, n) = (self.h1.b, self.h1.n);
+        let graph = |idx: &[i32]| {
+            let k = idx.len() / (b * n);
+            Tensor::<3, Int>::from_data(TensorData::new(idx.to_vec(), [b, n, k]), device)
+        };
+        LongFront {
+            graph1: graph(&self.graph1),
+            h1: self.h1.clone().into_tensor(device),
+            graph2: graph(&self.graph2),
+            h2: self.h2.clone().into_tensor(device),
+            graph3: graph(&self.graph3),
+        }
+    }
 }
 
 /// [`EdgeConvDecoder::forward`].

@@ -71,6 +71,17 @@ impl FeatureEncoder {
     ) -> EncoderOutput {
         let h2 = self.conv2.forward(h1.clone(), &graph2);
         let graph3 = graph3.unwrap_or_else(|| knn(h2.clone(), self.k3));
+        self.forward_third(h1, h2, graph2, graph3)
+    }
+
+    /// The third layer on the first two layers' outputs, with its graph.
+    pub fn forward_third(
+        &self,
+        h1: Tensor<3>,
+        h2: Tensor<3>,
+        graph2: Tensor<3, Int>,
+        graph3: Tensor<3, Int>,
+    ) -> EncoderOutput {
         let features = self
             .conv3
             .forward(Tensor::cat(vec![h1.clone(), h2.clone()], 2), &graph3);

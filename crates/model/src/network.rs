@@ -78,6 +78,19 @@ pub struct HybridPfOutput {
     pub score: Tensor<3>,
 }
 
+/// E_L's first two layers' outputs on `x` and the graphs around them: what
+/// a training run that freezes those layers computes ahead of the step,
+/// without autodiff ([`crate::cpu_forward::long_front_rows`]).
+pub struct LongFront {
+    /// On xyz: E_L's first graph and E_S's.
+    pub graph1: Tensor<3, Int>,
+    pub h1: Tensor<3>,
+    pub graph2: Tensor<3, Int>,
+    pub h2: Tensor<3>,
+    /// E_L's third layer's graph (on `h2`, its own k).
+    pub graph3: Tensor<3, Int>,
+}
+
 impl HybridPf {
     /// E_L on `x` [B, N, 3], with its xyz graph.
     pub fn long_features(&self, x: Tensor<3>) -> (EncoderOutput, Tensor<3, Int>) {
@@ -95,9 +108,40 @@ impl HybridPf {
         self.long_decoder.forward(self.long_features(x).0.features)
     }
 
+    /// E_L's first two layers on `x` [B, N, 3] and their graphs.
+    pub fn long_front(&self, x: Tensor<3>) -> LongFront {
+        let encoder = &self.long_encoder;
+        let graph1 = knn(x.clone(), self.k);
+        let h1 = encoder.conv1.forward(x, &graph1);
+        let graph2 = knn(h1.clone(), encoder.k);
+        let h2 = encoder.conv2.forward(h1.clone(), &graph2);
+        let graph3 = knn(h2.clone(), encoder.k3);
+        LongFront {
+            graph1,
+            h1,
+            graph2,
+            h2,
+            graph3,
+        }
+    }
+
     /// The score s(x, E_L(x)) and E_L's intermediates.
     pub fn forward(&self, x: Tensor<3>) -> HybridPfOutput {
-        let (long, graph1) = self.long_features(x.clone());
+        let front = self.long_front(x.clone());
+        self.forward_from_long_front(x, front)
+    }
+
+    /// [`Self::forward`] from E_L's first two layers' outputs on `x`
+    /// (computed by [`Self::long_front`], here or ahead).
+    pub fn forward_from_long_front(&self, x: Tensor<3>, front: LongFront) -> HybridPfOutput {
+        let LongFront {
+            graph1,
+            h1,
+            graph2,
+            h2,
+            graph3,
+        } = front;
+        let long = self.long_encoder.forward_third(h1, h2, graph2, graph3);
         let input = if self.long_conditioning {
             Tensor::cat(vec![x, long.features.clone()], 2)
         } else {
@@ -183,6 +227,44 @@ mod tests {
                 let v: Vec<f32> = out.score.into_data().try_to_vec::<f32>().unwrap();
                 assert!(v.iter().all(|s| s.is_finite()));
             }
+        }
+    }
+
+    /// What a training step takes: E_L's first two layers computed ahead by
+    /// the CPU kernels, the rest with autodiff.
+    #[test]
+    fn a_long_front_computed_ahead_gives_the_same_pass() {
+        let plain = Device::flex();
+        let autodiff = plain.clone().autodiff();
+        let model = HybridPfConfig::lite().init(&plain).with_cheap_layers(
+            Some(CheapConv::new(Some(8), 8)),
+            None,
+            None,
+        );
+        let x = Tensor::<3>::random(
+            [2, 96, 3],
+            burn::tensor::Distribution::Normal(0.0, 0.1),
+            &plain,
+        );
+        let front =
+            crate::cpu_forward::long_front_rows(&model, &crate::cpu::Rows::from_tensor(x.clone()));
+        let want = crate::cpu::without_fused(|| model.forward(x.clone()));
+        let got = model
+            .to_device(&autodiff)
+            .forward_from_long_front(Tensor::from_inner(x), front.to_tensors(&autodiff));
+        for (got, want) in [
+            (got.score.inner(), want.score),
+            (got.long.features.inner(), want.long.features),
+        ] {
+            let got: Vec<f32> = got.into_data().try_to_vec::<f32>().unwrap();
+            let want: Vec<f32> = want.into_data().try_to_vec::<f32>().unwrap();
+            assert_eq!(got.len(), want.len());
+            let worst = got
+                .iter()
+                .zip(&want)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-4, "{worst}");
         }
     }
 

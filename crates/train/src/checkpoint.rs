@@ -87,6 +87,48 @@ pub struct Distill {
     pub teacher: String,
     /// μ in L_H = λ·L_S + μ·L_distill.
     pub weight: f32,
+    /// The loss taken on a random sample of each patch's points from a
+    /// step on (`--distill-points`; before it, and without it, on all).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub sampled: Option<DistillSample>,
+}
+
+/// From `from_step` on, the distillation loss is the mean over `points`
+/// random points of each patch (the teacher runs at those only).
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct DistillSample {
+    pub from_step: u64,
+    pub points: usize,
+}
+
+impl Distill {
+    /// The points per patch of step `step`'s distillation loss (`None`: all).
+    pub fn points_at(&self, step: u64) -> Option<usize> {
+        self.sampled
+            .filter(|s| s.from_step <= step)
+            .map(|s| s.points)
+    }
+
+    /// Samples `points` per patch from `step` on. A run samples from one
+    /// step at one size: a later change is refused, except where the
+    /// recorded one was never reached (a resume from an earlier checkpoint).
+    pub fn sample_from(&mut self, step: u64, points: usize) -> Result<(), String> {
+        match self.sampled {
+            Some(s) if s.points == points && s.from_step <= step => Ok(()),
+            Some(s) if s.from_step <= step => Err(format!(
+                "the run samples {} points per patch for its distillation from step {}; \
+                 it takes no other size",
+                s.points, s.from_step
+            )),
+            _ => {
+                self.sampled = Some(DistillSample {
+                    from_step: step,
+                    points,
+                });
+                Ok(())
+            }
+        }
+    }
 }
 
 /// From `from_step` on, Adam runs at `lr`.
@@ -319,6 +361,29 @@ mod tests {
             validation_meshes: vec![],
             lr_changes: vec![],
         }
+    }
+
+    #[test]
+    fn a_distillation_samples_from_one_step_at_one_size() {
+        let mut d = Distill {
+            teacher: "t.bpk".into(),
+            weight: 1.0,
+            sampled: None,
+        };
+        assert_eq!(d.points_at(5000), None);
+        d.sample_from(4522, 250).unwrap();
+        assert_eq!(d.points_at(4521), None);
+        assert_eq!(d.points_at(4522), Some(250));
+        // The same again later changes nothing; another size is refused.
+        d.sample_from(6000, 250).unwrap();
+        assert_eq!(d.sampled.unwrap().from_step, 4522);
+        assert!(d.sample_from(6000, 100).is_err());
+        // From an earlier checkpoint the unreached record is replaced.
+        d.sample_from(4000, 100).unwrap();
+        assert_eq!((d.points_at(3999), d.points_at(4000)), (None, Some(100)));
+        // A run.json from before the option reads as unsampled.
+        let old: Distill = serde_json::from_str(r#"{"teacher":"t.bpk","weight":1.0}"#).unwrap();
+        assert_eq!(old.sampled, None);
     }
 
     #[test]

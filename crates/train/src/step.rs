@@ -10,12 +10,19 @@
 //! * Distillation (`--teacher`, not in the paper): + μ · mean ‖F_L − F_L^teacher‖²
 //!   / mean ‖F_L^teacher‖² over every point's E_L features, the teacher run
 //!   without autodiff on the same x_t.
+//!
+//! Where E_L's first two layers are frozen (a distillation, `--long
+//! freeze`), they, their graphs and the teacher's features depend on the
+//! batch alone: [`compute_ahead`] runs them with the CPU inference kernels
+//! on the batch producer's thread, while the previous step runs ([`Ahead`]).
 
 use std::time::{Duration, Instant};
 
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use hybridpf_model::HybridPf;
+use hybridpf_model::cpu::Rows;
+use hybridpf_model::cpu_forward::{LongFrontRows, long_front_rows, third_layer_rows};
 use rand::SeedableRng;
 use rand::seq::index::sample;
 use rand_chacha::ChaCha8Rng;
@@ -75,15 +82,79 @@ pub struct LossOptions {
     pub lambda: f32,
     /// Train the LongModule too (false: it is frozen and L_L is skipped).
     pub train_long: bool,
+    /// μ of a distillation: the feature loss (mean squared error relative
+    /// to the teacher features' mean square) enters L_H as μ times itself.
+    pub distill_weight: f32,
 }
 
 /// A distillation's teacher: a full model whose E_L features the student's
 /// cheaper E_L learns to reproduce (runs without autodiff).
 pub struct Teacher {
     pub model: HybridPf,
-    /// μ: the feature loss (mean squared error relative to the features'
-    /// mean square) enters L_H as μ times itself.
+    /// μ ([`LossOptions::distill_weight`]).
     pub weight: f32,
+}
+
+/// What a step whose E_L first two layers are frozen takes from ahead.
+pub struct Ahead {
+    /// Those layers' outputs on x_t, and the graphs.
+    pub front: LongFrontRows,
+    /// The teacher's E_L features on x_t (distillation only), at the
+    /// points `teacher_at` where given (one patch of them, in that order).
+    pub teacher: Option<Rows>,
+    /// A sampled distillation's points: rows `patch · N + i` of the batch.
+    pub teacher_at: Option<Vec<usize>>,
+    /// The teacher's part of the time [`compute_ahead`] took.
+    pub teacher_time: Duration,
+}
+
+/// [`Ahead`] for `batch`: `frozen` is a plain copy of the student (only its
+/// frozen E_L first two layers are read). A distilled student's first two
+/// E_L layers are the teacher's, frozen ([`HybridPf::with_cheap_layers`]),
+/// so the teacher runs only its third layer, on the student's outputs, at
+/// the points `teacher_at` where given ([`sampled_points`]).
+pub fn compute_ahead(
+    frozen: &HybridPf,
+    teacher: Option<&HybridPf>,
+    teacher_at: Option<Vec<usize>>,
+    batch: &Batch,
+) -> Ahead {
+    let x = Rows {
+        values: batch.interpolated.clone(),
+        b: batch.patches,
+        n: batch.patch_size,
+        c: 3,
+    };
+    let front = long_front_rows(frozen, &x);
+    let started = Instant::now();
+    let teacher = teacher
+        .map(|t| third_layer_rows(&t.long_encoder, &front.h1, &front.h2, teacher_at.as_deref()));
+    Ahead {
+        front,
+        teacher,
+        teacher_at,
+        teacher_time: started.elapsed(),
+    }
+}
+
+/// `points` distinct random points of each of a batch's patches, drawn from
+/// the run's seed and the batch's index (a resumed run draws the same):
+/// rows `patch · patch_size + i`, ascending.
+pub fn sampled_points(
+    seed: u64,
+    index: u64,
+    patches: usize,
+    patch_size: usize,
+    points: usize,
+) -> Vec<usize> {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed ^ index.rotate_left(32) ^ 0xd157_111d);
+    (0..patches)
+        .flat_map(|p| {
+            let mut picked = sample(&mut rng, patch_size, points.min(patch_size)).into_vec();
+            picked.sort_unstable();
+            picked.into_iter().map(move |i| p * patch_size + i)
+        })
+        .collect()
 }
 
 /// What one step measured.
@@ -112,14 +183,17 @@ fn ms<S: serde::Serializer>(d: &Duration, s: S) -> Result<S::Ok, S::Error> {
     s.serialize_f64(d.as_secs_f64() * 1e3)
 }
 
-/// Runs forward, loss, backward and one Adam update; returns the updated model.
+/// Runs forward, loss, backward and one Adam update; returns the updated
+/// model. `ahead`: E_L's frozen first two layers' outputs (required when the
+/// LongModule does not train) and the teacher's features (which make the
+/// step a distillation's).
 pub fn train_step(
     model: HybridPf,
     optimizer: &mut ModuleOptimizer,
     lr: f64,
     batch: &Batch,
     options: LossOptions,
-    teacher: Option<&Teacher>,
+    ahead: Option<&Ahead>,
     step: u64,
     measure_input: bool,
     device: &Device,
@@ -130,7 +204,10 @@ pub fn train_step(
     let mut stats = StepStats::default();
 
     let started = Instant::now();
-    let out = model.forward(x_t.clone());
+    let out = match ahead {
+        Some(ahead) => model.forward_from_long_front(x_t.clone(), ahead.front.to_tensors(device)),
+        None => model.forward(x_t.clone()),
+    };
     let predicted = x_t.clone() + out.score.clone();
     stats.forward = started.elapsed();
 
@@ -186,18 +263,35 @@ pub fn train_step(
 
     let scalar = |t: Tensor<1>| t.into_scalar::<f32>() as f64;
     let mut distill_loss = None;
-    if let Some(teacher) = teacher {
-        let started = Instant::now();
-        let want = teacher_features(&teacher.model, &out.long);
-        let scale = scalar(want.clone().powf_scalar(2.0).mean()).max(1e-12);
-        let want = Tensor::from_inner(want);
-        let l = (out.long.features - want)
+    if let Some(ahead) = ahead
+        && let Some(want) = &ahead.teacher
+    {
+        let scale = (want.values.iter().map(|v| (v * v) as f64).sum::<f64>()
+            / want.values.len().max(1) as f64)
+            .max(1e-12);
+        let [b, n, c] = out.long.features.dims();
+        let features = out.long.features.reshape([b * n, c]);
+        let features = match &ahead.teacher_at {
+            Some(at) => {
+                let at: Vec<i64> = at.iter().map(|&r| r as i64).collect();
+                let count = at.len();
+                features.select(
+                    0,
+                    Tensor::<1, Int>::from_data(TensorData::new(at, [count]), device),
+                )
+            }
+            None => features,
+        };
+        let [rows, _] = features.dims();
+        let want =
+            Tensor::<3>::from_data(TensorData::new(want.values.clone(), [1, rows, c]), device);
+        let l = (features.reshape([1, rows, c]) - want)
             .powf_scalar(2.0)
             .mean()
             .div_scalar(scale as f32);
-        loss = loss + l.clone().mul_scalar(teacher.weight);
+        loss = loss + l.clone().mul_scalar(options.distill_weight);
         distill_loss = Some(l);
-        stats.teacher = started.elapsed();
+        stats.teacher = ahead.teacher_time;
     }
 
     let started = Instant::now();
@@ -209,22 +303,6 @@ pub fn train_step(
     let model = optimizer.step(lr, model, grads);
     stats.backward = started.elapsed();
     (model, stats)
-}
-
-/// The teacher's E_L features for the student's input. A distilled
-/// student's first two E_L layers are the teacher's, frozen (the student is
-/// the teacher with cheaper layers, [`HybridPf::with_cheap_layers`]), so their
-/// outputs are taken from the student's pass and only the teacher's third
-/// layer runs (that layer is nearly all of the teacher's cost, so this is
-/// for simplicity, not speed).
-fn teacher_features(
-    teacher: &HybridPf,
-    student: &hybridpf_model::encoder::EncoderOutput,
-) -> Tensor<3> {
-    let encoder = &teacher.long_encoder;
-    let (h1, h2) = (student.h1.clone().inner(), student.h2.clone().inner());
-    let graph3 = hybridpf_model::knn::knn(h2.clone(), encoder.k3);
-    encoder.conv3.forward(Tensor::cat(vec![h1, h2], 2), &graph3)
 }
 
 /// For every patch, x1 reordered by the optimal matching to the prediction;
@@ -267,39 +345,114 @@ mod tests {
     use hybridpf_model::{CheapConv, HybridPfConfig};
     use rand::Rng;
 
+    fn batch_of(values: &[f32], patches: usize, patch_size: usize) -> Batch {
+        Batch {
+            patches,
+            patch_size,
+            noisy: values.iter().map(|v| v * 1.1).collect(),
+            clean: values.iter().map(|v| v * 0.9).collect(),
+            interpolated: values.to_vec(),
+            drawn: Vec::new(),
+        }
+    }
+
+    fn random_values(seed: u64, len: usize) -> Vec<f32> {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        (0..len).map(|_| rng.random_range(-0.2..0.2)).collect()
+    }
+
+    fn worst_difference(got: &[f32], want: &[f32]) -> f32 {
+        assert_eq!(got.len(), want.len());
+        got.iter()
+            .zip(want)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f32::max)
+    }
+
+    /// The teacher's third layer on the student's (frozen, shared) first two
+    /// layers' outputs is the teacher's own E_L, as the tensor ops compute it.
     #[test]
     fn the_teachers_features_from_the_students_first_layers_are_its_own() {
         let plain = Device::flex();
-        let device = plain.clone().autodiff();
         let teacher = HybridPfConfig::lite().init(&plain);
         let student =
             teacher
                 .clone()
                 .with_cheap_layers(Some(CheapConv::new(Some(8), 8)), None, None);
-        let student = student.to_device(&device);
-        let mut rng = ChaCha8Rng::seed_from_u64(3);
-        let values: Vec<f32> = (0..2 * 96 * 3)
-            .map(|_| rng.random_range(-0.2..0.2))
-            .collect();
-        let x = |d: &Device| Tensor::<3>::from_data(TensorData::new(values.clone(), [2, 96, 3]), d);
-        let out = student.forward(x(&device));
-        let got = teacher_features(&teacher, &out.long)
+        let values = random_values(3, 2 * 96 * 3);
+        let ahead = compute_ahead(&student, Some(&teacher), None, &batch_of(&values, 2, 96));
+        let x = Tensor::<3>::from_data(TensorData::new(values.clone(), [2, 96, 3]), &plain);
+        let want = hybridpf_model::cpu::without_fused(|| teacher.long_features(x).0.features)
             .into_data()
             .try_to_vec::<f32>()
             .unwrap();
-        let want = teacher
-            .long_features(x(&plain))
-            .0
-            .features
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap();
-        assert_eq!(got.len(), want.len());
-        let worst = got
-            .iter()
-            .zip(&want)
-            .map(|(a, b)| (a - b).abs())
-            .fold(0.0, f32::max);
+        let got = ahead.teacher.expect("a teacher's features").values;
+        let worst = worst_difference(&got, &want);
         assert!(worst < 1e-4, "{worst}");
+
+        // Sampled: those points' rows.
+        let at = sampled_points(7, 3, 2, 96, 20);
+        let sampled = compute_ahead(
+            &student,
+            Some(&teacher),
+            Some(at.clone()),
+            &batch_of(&values, 2, 96),
+        );
+        let c = want.len() / (2 * 96);
+        let want: Vec<f32> = at
+            .iter()
+            .flat_map(|&r| want[r * c..(r + 1) * c].to_vec())
+            .collect();
+        let worst = worst_difference(&sampled.teacher.expect("features").values, &want);
+        assert!(worst < 1e-4, "{worst}");
+    }
+
+    #[test]
+    fn sampled_points_are_distinct_per_patch_and_reproducible() {
+        let at = sampled_points(29, 4356, 8, 1000, 250);
+        assert_eq!(at.len(), 8 * 250);
+        for (p, rows) in at.chunks_exact(250).enumerate() {
+            assert!(
+                rows.windows(2).all(|w| w[0] < w[1]),
+                "ascending and distinct"
+            );
+            assert!(rows.iter().all(|r| r / 1000 == p), "within patch {p}");
+        }
+        assert_eq!(at, sampled_points(29, 4356, 8, 1000, 250));
+        assert_ne!(at, sampled_points(29, 4357, 8, 1000, 250));
+    }
+
+    /// A step from the front computed ahead is the step that computes it.
+    #[test]
+    fn a_step_from_ahead_is_the_step_without() {
+        let device = Device::flex().autodiff();
+        let model = HybridPfConfig::lite().init(&device);
+        let batch = batch_of(&random_values(5, 2 * 96 * 3), 2, 96);
+        let options = LossOptions {
+            short: ShortLoss::Emd,
+            assignment: Assignment::Exact,
+            lambda: 10.0,
+            train_long: false,
+            distill_weight: 1.0,
+        };
+        let ahead = compute_ahead(&model.valid(), None, None, &batch);
+        let mut losses = Vec::new();
+        for ahead in [None, Some(&ahead)] {
+            let mut optimizer = burn::optim::AdamConfig::new().init();
+            let (_, stats) = train_step(
+                model.clone(),
+                &mut optimizer,
+                1e-4,
+                &batch,
+                options,
+                ahead,
+                0,
+                true,
+                &device,
+            );
+            losses.push([stats.loss as f32, stats.short_loss as f32]);
+        }
+        let worst = worst_difference(&losses[0], &losses[1]);
+        assert!(worst < 1e-5 * losses[0][0].abs().max(1.0), "{losses:?}");
     }
 }

@@ -16,9 +16,12 @@ use hybridpf_model::weights::{self, ModelMeta};
 use hybridpf_model::{CheapConv, HybridPf, HybridPfConfig};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::checkpoint::{Distill, Run, RunConfig, RunState};
+use crate::checkpoint::{Distill, DistillSample, Run, RunConfig, RunState};
 use crate::data::{self, Batch, TrainingShape};
-use crate::step::{Assignment, LossOptions, ShortLoss, StepStats, Teacher, train_step};
+use crate::step::{
+    Ahead, Assignment, LossOptions, ShortLoss, StepStats, Teacher, compute_ahead, sampled_points,
+    train_step,
+};
 use crate::validate::{self, ValidationResult};
 use crate::{Backend, DataArgs, ValidationArgs};
 use crate::{auction, emd};
@@ -96,6 +99,11 @@ pub struct TrainArgs {
     /// μ: weight of the distillation loss (feature error relative to the teacher's feature power).
     #[arg(long, default_value_t = 1.0)]
     pub distill_weight: f32,
+    /// Take the distillation loss on this many random points of each patch
+    /// (the teacher runs at those only) instead of all; with `--resume`,
+    /// from the checkpoint's step on (recorded in `run.json`).
+    #[arg(long)]
+    pub distill_points: Option<usize>,
     /// Seed of initialisation and the data stream.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -304,7 +312,30 @@ fn noise_levels(args: &TrainArgs) -> Result<data::NoiseLevels, String> {
     }
 }
 
-/// Batches `first..` on a thread of their own, two ahead of the trainer.
+/// The models the batch producer runs ahead of the step (plain copies):
+/// the student, whose frozen E_L first two layers it reads, and a
+/// distillation's teacher.
+struct AheadModels {
+    frozen: HybridPf,
+    teacher: Option<HybridPf>,
+    /// A sampled distillation's points per patch, from a step on.
+    sample: Option<DistillSample>,
+}
+
+/// One batch from the producer.
+struct Produced {
+    batch: Batch,
+    ahead: Option<Ahead>,
+    /// The producer's time for it: drawing the batch and computing `ahead`.
+    made: Duration,
+}
+
+/// Batches `first..` on a thread of their own, two ahead of the trainer,
+/// each with what its step takes from ahead ([`compute_ahead`]) where E_L's
+/// first two layers are frozen. The step's autodiff leaves the cores idle
+/// for part of each step (its single-threaded parts); the producer's
+/// kernels run on a pool of their own at the lowest priority, so that they
+/// take that idle time rather than slow the step's parallel ops.
 fn spawn_producer(
     shapes: Arc<Vec<TrainingShape>>,
     batch: usize,
@@ -312,18 +343,59 @@ fn spawn_producer(
     noise: data::NoiseLevels,
     seed: u64,
     first: u64,
-) -> std::sync::mpsc::Receiver<(Batch, Duration)> {
+    ahead: Option<AheadModels>,
+) -> std::sync::mpsc::Receiver<Produced> {
     let (tx, rx) = sync_channel(2);
     std::thread::spawn(move || {
+        lowest_priority();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(rayon::current_num_threads())
+            .thread_name(|i| format!("ahead-{i}"))
+            .start_handler(|_| lowest_priority())
+            .build();
+        let pool = match pool {
+            Ok(pool) => Some(pool),
+            Err(e) => {
+                eprintln!("the batch producer runs on the shared pool: {e}");
+                None
+            }
+        };
+        let compute = |m: &AheadModels, at: Option<Vec<usize>>, batch: &Batch| match &pool {
+            Some(pool) => pool.install(|| compute_ahead(&m.frozen, m.teacher.as_ref(), at, batch)),
+            None => compute_ahead(&m.frozen, m.teacher.as_ref(), at, batch),
+        };
         for index in first.. {
             let started = Instant::now();
-            let b = data::draw_batch(&shapes, batch, patch_size, noise, seed, index);
-            if tx.send((b, started.elapsed())).is_err() {
+            let batch = data::draw_batch(&shapes, batch, patch_size, noise, seed, index);
+            let ahead = ahead.as_ref().map(|m| {
+                let at = m.sample.filter(|s| s.from_step <= index).map(|s| {
+                    sampled_points(seed, index, batch.patches, batch.patch_size, s.points)
+                });
+                compute(m, at, &batch)
+            });
+            let produced = Produced {
+                batch,
+                ahead,
+                made: started.elapsed(),
+            };
+            if tx.send(produced).is_err() {
                 break;
             }
         }
     });
     rx
+}
+
+/// Moves the calling thread to the lowest scheduling priority (nice 19;
+/// on Linux a thread's own, the rest of the process keeps its priority).
+fn lowest_priority() {
+    #[cfg(target_os = "linux")]
+    // SAFETY: setpriority reads no memory of ours; on Linux, `who` 0 with
+    // PRIO_PROCESS names the calling thread. A refusal leaves the priority
+    // as it was, which is only slower.
+    unsafe {
+        libc::setpriority(libc::PRIO_PROCESS, 0, 19);
+    }
 }
 
 pub fn run(args: TrainArgs) -> Result<(), String> {
@@ -350,6 +422,19 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             config.change_lr(state.step, lr);
             run.start(&config).map_err(|e| e.to_string())?;
             eprintln!("learning rate {before} → {lr} after step {}", state.step);
+        }
+        if let Some(points) = args.distill_points {
+            let distill = config.distill.as_mut().ok_or(
+                "--distill-points applies to a distillation (a run started with --teacher)",
+            )?;
+            if distill.points_at(state.step) != Some(points) {
+                distill.sample_from(state.step, points)?;
+                run.start(&config).map_err(|e| e.to_string())?;
+                eprintln!(
+                    "distillation on {points} points per patch from step {}",
+                    state.step
+                );
+            }
         }
         let long = if config.train_long {
             LongMode::Train
@@ -406,6 +491,10 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             distill: args.teacher.as_ref().map(|t| Distill {
                 teacher: t.display().to_string(),
                 weight: args.distill_weight,
+                sampled: args.distill_points.map(|points| DistillSample {
+                    from_step: 0,
+                    points,
+                }),
             }),
             seed: args.seed,
             noise: noise_levels(&args)?,
@@ -490,6 +579,22 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             .collect::<Vec<_>>()
             .join(", ")
     );
+    let teacher = match &config.distill {
+        Some(d) => Some(load_teacher(&run, d, &device)?),
+        None => None,
+    };
+    let options = LossOptions {
+        short: config.loss,
+        assignment: config.assignment,
+        lambda: config.lambda,
+        train_long: config.train_long,
+        distill_weight: teacher.as_ref().map_or(0.0, |t| t.weight),
+    };
+    let ahead = (!config.train_long).then(|| AheadModels {
+        frozen: model.valid(),
+        teacher: teacher.map(|t| t.model),
+        sample: config.distill.as_ref().and_then(|d| d.sampled),
+    });
     let batches = spawn_producer(
         shapes,
         config.batch,
@@ -497,17 +602,8 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         config.noise,
         config.seed,
         state.step,
+        ahead,
     );
-    let options = LossOptions {
-        short: config.loss,
-        assignment: config.assignment,
-        lambda: config.lambda,
-        train_long: config.train_long,
-    };
-    let teacher = match &config.distill {
-        Some(d) => Some(load_teacher(&run, d, &device)?),
-        None => None,
-    };
 
     let budget = args.max_minutes.map(|m| Duration::from_secs_f64(m * 60.0));
     let bar = ProgressBar::new(args.steps);
@@ -568,12 +664,12 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             break;
         }
         let waited = Instant::now();
-        let (batch, made) = batches
+        let produced = batches
             .recv()
             .map_err(|_| "the batch producer stopped".to_string())?;
         let wait = waited.elapsed();
         data_wait += wait;
-        data_made += made;
+        data_made += produced.made;
         let step_started = Instant::now();
         // Dropout (D_L's, when the LongModule trains) draws from the
         // backend's generator: seeded per step, so that a resumed run takes
@@ -583,9 +679,9 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             model,
             &mut optimizer,
             config.lr_at(state.step),
-            &batch,
+            &produced.batch,
             options,
-            teacher.as_ref(),
+            produced.ahead.as_ref(),
             state.step,
             (state.step + 1) % args.log_every.max(1) == 0,
             &device,
@@ -713,6 +809,9 @@ pub struct MeasureArgs {
     /// rank 32 on 8 neighbours, E_S's rank 32 on 16, D_S on 16).
     #[arg(long)]
     pub teacher: Option<PathBuf>,
+    /// With `--teacher`: the distillation loss on this many points per patch.
+    #[arg(long, requires = "teacher")]
+    pub distill_points: Option<usize>,
     #[command(flatten)]
     pub data: DataArgs,
 }
@@ -721,12 +820,13 @@ pub struct MeasureArgs {
 pub fn measure(args: MeasureArgs) -> Result<(), String> {
     let device = args.backend.device()?.autodiff();
     let (train_meshes, _) = data::split_meshes(&args.data.meshes).map_err(|e| e.to_string())?;
-    let shapes =
-        data::load_training_shapes(&args.data.cache, &train_meshes).map_err(|e| e.to_string())?;
-    println!(
-        "| preset | batch | data ms | forward ms | EMD ms | teacher ms | backward+Adam ms | step s | patches/s |"
+    let shapes = Arc::new(
+        data::load_training_shapes(&args.data.cache, &train_meshes).map_err(|e| e.to_string())?,
     );
-    println!("|---|---|---|---|---|---|---|---|---|");
+    println!(
+        "| preset | batch | ahead ms | waited ms | forward ms | EMD ms | teacher ms | backward+Adam ms | step s | patches/s |"
+    );
+    println!("|---|---|---|---|---|---|---|---|---|---|");
     let names = match &args.teacher {
         Some(_) => vec!["distilled".to_string()],
         None => args.presets.clone(),
@@ -755,55 +855,75 @@ pub fn measure(args: MeasureArgs) -> Result<(), String> {
             }
         };
         let mut optimizer = AdamConfig::new().init();
+        let train_long = args.teacher.is_none() && args.long == LongMode::Train;
         let options = LossOptions {
             short: args.loss,
             assignment: args.assignment,
             lambda: 10.0,
-            train_long: args.teacher.is_none() && args.long == LongMode::Train,
+            train_long,
+            distill_weight: teacher.as_ref().map_or(0.0, |t| t.weight),
         };
-        let mut rows: Vec<(f64, StepStats, f64)> = Vec::new();
+        // The run's producer, so that a step here is a run's step.
+        let batches = spawn_producer(
+            shapes.clone(),
+            args.batch,
+            1000,
+            data::NoiseLevels::default(),
+            1,
+            0,
+            (!train_long).then(|| AheadModels {
+                frozen: model.valid(),
+                teacher: teacher.map(|t| t.model),
+                sample: args.distill_points.map(|points| DistillSample {
+                    from_step: 0,
+                    points,
+                }),
+            }),
+        );
+        // (producer ms, waited ms, stats, step s)
+        let mut rows: Vec<(f64, f64, StepStats, f64)> = Vec::new();
         for step in 0..=args.steps {
             let started = Instant::now();
-            let batch = data::draw_batch(
-                &shapes,
-                args.batch,
-                1000,
-                data::NoiseLevels::default(),
-                1,
-                step,
-            );
-            let data_ms = started.elapsed().as_secs_f64() * 1e3;
-            let started = Instant::now();
+            let produced = batches
+                .recv()
+                .map_err(|_| "the batch producer stopped".to_string())?;
+            let waited = started.elapsed();
             let (next, stats) = train_step(
                 model,
                 &mut optimizer,
                 1e-4,
-                &batch,
+                &produced.batch,
                 options,
-                teacher.as_ref(),
+                produced.ahead.as_ref(),
                 step,
                 false,
                 &device,
             );
             model = next;
             if step > 0 {
-                rows.push((data_ms, stats, started.elapsed().as_secs_f64()));
+                rows.push((
+                    produced.made.as_secs_f64() * 1e3,
+                    waited.as_secs_f64() * 1e3,
+                    stats,
+                    started.elapsed().as_secs_f64(),
+                ));
             }
         }
-        let median = |f: &dyn Fn(&(f64, StepStats, f64)) -> f64| {
+        let median = |f: &dyn Fn(&(f64, f64, StepStats, f64)) -> f64| {
             let mut v: Vec<f64> = rows.iter().map(f).collect();
             v.sort_by(f64::total_cmp);
             v[v.len() / 2]
         };
-        let step_s = median(&|r| r.2);
+        let step_s = median(&|r| r.3);
         println!(
-            "| {name} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} | {:.2} | {:.2} |",
+            "| {name} | {} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} | {:.0} | {:.2} | {:.2} |",
             args.batch,
             median(&|r| r.0),
-            median(&|r| r.1.forward.as_secs_f64() * 1e3),
-            median(&|r| r.1.emd.as_secs_f64() * 1e3),
-            median(&|r| r.1.teacher.as_secs_f64() * 1e3),
-            median(&|r| r.1.backward.as_secs_f64() * 1e3),
+            median(&|r| r.1),
+            median(&|r| r.2.forward.as_secs_f64() * 1e3),
+            median(&|r| r.2.emd.as_secs_f64() * 1e3),
+            median(&|r| r.2.teacher.as_secs_f64() * 1e3),
+            median(&|r| r.2.backward.as_secs_f64() * 1e3),
             step_s,
             args.batch as f64 / step_s
         );
