@@ -652,6 +652,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
     };
 
     let mut reason = "the step target was reached";
+    let mut producer_failed = false;
     // The input's EMD is matched on logged steps only (a second matching).
     let mut last_input_emd = f64::NAN;
     while state.step < args.steps {
@@ -664,9 +665,12 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             break;
         }
         let waited = Instant::now();
-        let produced = batches
-            .recv()
-            .map_err(|_| "the batch producer stopped".to_string())?;
+        let Ok(produced) = batches.recv() else {
+            // Its thread panicked: the steps so far are checkpointed below.
+            producer_failed = true;
+            reason = "the batch producer stopped";
+            break;
+        };
         let wait = waited.elapsed();
         data_wait += wait;
         data_made += produced.made;
@@ -764,6 +768,9 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         folder.display(),
         state.train_seconds / 60.0
     );
+    if producer_failed {
+        return Err(format!("{reason} at step {}", state.step));
+    }
     if !args.no_final_validation && !stop.load(Ordering::Relaxed) {
         record_validation(&model, &mut state)?;
         run.save(&model, &optimizer, &state, &meta(&state))
