@@ -101,12 +101,17 @@ pub struct DistillSample {
     pub points: usize,
 }
 
+impl DistillSample {
+    /// The points per patch of step `step`'s distillation loss (`None`: all).
+    pub fn points_at(self, step: u64) -> Option<usize> {
+        (self.from_step <= step).then_some(self.points)
+    }
+}
+
 impl Distill {
     /// The points per patch of step `step`'s distillation loss (`None`: all).
     pub fn points_at(&self, step: u64) -> Option<usize> {
-        self.sampled
-            .filter(|s| s.from_step <= step)
-            .map(|s| s.points)
+        self.sampled.and_then(|s| s.points_at(step))
     }
 
     /// Samples `points` per patch from `step` on. A run samples from one

@@ -368,8 +368,8 @@ fn spawn_producer(
             let started = Instant::now();
             let batch = data::draw_batch(&shapes, batch, patch_size, noise, seed, index);
             let ahead = ahead.as_ref().map(|m| {
-                let at = m.sample.filter(|s| s.from_step <= index).map(|s| {
-                    sampled_points(seed, index, batch.patches, batch.patch_size, s.points)
+                let at = m.sample.and_then(|s| s.points_at(index)).map(|points| {
+                    sampled_points(seed, index, batch.patches, batch.patch_size, points)
                 });
                 compute(m, at, &batch)
             });
