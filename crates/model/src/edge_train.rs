@@ -488,7 +488,7 @@ pub fn edge_max_tensor_ops(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// A small deterministic generator (xorshift64*) for test values.
@@ -520,7 +520,8 @@ mod tests {
         t.into_data().try_to_vec::<f32>().unwrap()
     }
 
-    fn close(what: &str, got: &[f32], want: &[f32]) {
+    /// Every value within 1e-4 of the largest |want| (at least 1) of its reference.
+    pub(crate) fn close(what: &str, got: &[f32], want: &[f32]) {
         assert_eq!(got.len(), want.len(), "{what}");
         let scale = want.iter().fold(0.0f32, |m, v| m.max(v.abs())).max(1.0);
         let worst = got

@@ -57,7 +57,8 @@ impl EdgeConv {
     /// W = [W_a | W_b], W·[h_i ‖ h_j − h_i] + b = (W_a − W_b)·h_i + b + W_b·h_j,
     /// so only the second Linear runs per edge. Inference on the CPU takes
     /// host-array kernels with the per-edge part fused ([`crate::cpu`]);
-    /// training and GPUs take tensor ops.
+    /// training on the CPU takes the per-edge part as one autodiff
+    /// operation ([`crate::edge_autodiff`]); GPUs take tensor ops.
     pub fn forward(&self, h: Tensor<3>, neighbours: &Tensor<3, Int>) -> Tensor<3> {
         if crate::cpu::fused_available(&h) {
             let device = h.device();
@@ -66,9 +67,9 @@ impl EdgeConv {
             return crate::cpu::edge_conv_rows(&self.weights(), &h, &graph).into_tensor(&device);
         }
         let (centre, neighbour) = self.projections(h.clone());
-        let mut node = self.node.forward(h);
-        if self.activation {
-            node = relu(node);
+        let node = self.node_branch(h);
+        if crate::edge_autodiff::available(&centre) {
+            return self.edges_fused(centre, neighbour, neighbours) + node;
         }
         let edges = relu(centre.unsqueeze_dim::<4>(2) + gather_neighbours(neighbour, neighbours));
         let edges = match &self.edge_down {
@@ -80,6 +81,45 @@ impl EdgeConv {
             edges = relu(edges);
         }
         edges.max_dim(2).squeeze_dim::<3>(2) + node
+    }
+
+    /// act(W_node·h_i + b_node): the self branch.
+    fn node_branch(&self, h: Tensor<3>) -> Tensor<3> {
+        let node = self.node.forward(h);
+        if self.activation { relu(node) } else { node }
+    }
+
+    /// The per-edge part as one autodiff operation on the CPU
+    /// ([`crate::edge_autodiff`]): the same values and gradients as the
+    /// tensor ops, without the edge tensors.
+    fn edges_fused(
+        &self,
+        centre: Tensor<3>,
+        neighbour: Tensor<3>,
+        neighbours: &Tensor<3, Int>,
+    ) -> Tensor<3> {
+        let [b, n, c] = centre.dims();
+        let k = neighbours.dims()[2];
+        // The graph's patch-local indices as rows of the whole batch.
+        let mut graph = crate::cpu::indices(neighbours);
+        for (row, j) in graph.iter_mut().enumerate() {
+            *j += (row / (n * k) * n) as i32;
+        }
+        let bias = match &self.edge_out.bias {
+            Some(bias) => bias.val(),
+            None => Tensor::zeros([c], &centre.device()),
+        };
+        crate::edge_autodiff::edge_max(
+            centre.reshape([b * n, c]),
+            neighbour.reshape([b * n, c]),
+            graph,
+            k,
+            self.edge_down.as_ref().map(|d| d.weight.val()),
+            self.edge_out.weight.val(),
+            bias,
+            self.activation,
+        )
+        .reshape([b, n, c])
     }
 
     /// The weights as the CPU kernel reads them.
@@ -114,5 +154,77 @@ impl EdgeConv {
         }
         let neighbour = shifted.matmul(w_neighbour.unsqueeze::<3>());
         (centre, neighbour)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::cpu::floats;
+    use crate::edge_autodiff::{available, with_tensor_ops};
+    use crate::edge_train::tests::close;
+
+    /// Training on the CPU: the layer's values and the gradients of its input
+    /// and every parameter are the tensor ops' with the per-edge operation.
+    #[test]
+    fn per_edge_operation_trains_as_the_tensor_ops() {
+        let device = Device::flex().autodiff();
+        let (b, n, k, c_in, c_out) = (2, 12, 4, 5, 8);
+        let wave =
+            |len: usize, f: f32| -> Vec<f32> { (0..len).map(|i| (i as f32 * f).sin()).collect() };
+        let h = Tensor::<3>::from_data(
+            TensorData::new(wave(b * n * c_in, 0.7), [b, n, c_in]),
+            &device,
+        );
+        let graph: Vec<i64> = (0..b * n * k)
+            .map(|i| ((i / k % n + 1 + i % k * 3) % n) as i64)
+            .collect();
+        let neighbours = Tensor::<3, Int>::from_data(TensorData::new(graph, [b, n, k]), &device);
+        let upstream = Tensor::<3>::from_data(
+            TensorData::new(wave(b * n * c_out, 1.3), [b, n, c_out]),
+            &device,
+        );
+        for (rank, activation) in [(None, true), (None, false), (Some(3), true)] {
+            let layer = EdgeConvConfig::new(c_in, c_out)
+                .with_rank(rank)
+                .with_activation(activation)
+                .init(&device);
+            let run = || {
+                let x = h.clone().require_grad();
+                let out = layer.forward(x.clone(), &neighbours);
+                let grads = (out.clone() * upstream.clone()).sum().backward();
+                let grad = |t: Tensor<2>| floats(t.grad(&grads).expect("a gradient"));
+                let mut all = vec![
+                    ("values", floats(out.inner())),
+                    ("input", floats(x.grad(&grads).expect("a gradient"))),
+                    ("edge_in", grad(layer.edge_in.weight.val())),
+                    ("edge_out", grad(layer.edge_out.weight.val())),
+                    ("node", grad(layer.node.weight.val())),
+                    (
+                        "edge_out bias",
+                        floats(
+                            layer
+                                .edge_out
+                                .bias
+                                .as_ref()
+                                .unwrap()
+                                .val()
+                                .grad(&grads)
+                                .unwrap(),
+                        ),
+                    ),
+                ];
+                if let Some(down) = &layer.edge_down {
+                    all.push(("edge_down", grad(down.weight.val())));
+                }
+                all
+            };
+            assert!(available(&h));
+            let fused = run();
+            let reference = with_tensor_ops(run);
+            for ((what, got), (_, want)) in fused.iter().zip(&reference) {
+                close(what, got, want);
+            }
+        }
     }
 }

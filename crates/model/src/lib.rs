@@ -7,6 +7,7 @@ pub mod config;
 pub mod cpu;
 pub mod cpu_forward;
 pub mod decoder;
+pub mod edge_autodiff;
 pub mod edge_train;
 pub mod edgeconv;
 pub mod encoder;

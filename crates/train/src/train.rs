@@ -819,6 +819,10 @@ pub struct MeasureArgs {
     /// With `--teacher`: the distillation loss on this many points per patch.
     #[arg(long, requires = "teacher")]
     pub distill_points: Option<usize>,
+    /// Train EdgeConv's per-edge part with burn's tensor ops instead of the
+    /// fused operation (the reference it is measured against).
+    #[arg(long)]
+    pub edge_tensor_ops: bool,
     #[command(flatten)]
     pub data: DataArgs,
 }
@@ -895,17 +899,24 @@ pub fn measure(args: MeasureArgs) -> Result<(), String> {
                 .recv()
                 .map_err(|_| "the batch producer stopped".to_string())?;
             let waited = started.elapsed();
-            let (next, stats) = train_step(
-                model,
-                &mut optimizer,
-                1e-4,
-                &produced.batch,
-                options,
-                produced.ahead.as_ref(),
-                step,
-                false,
-                &device,
-            );
+            let step_once = || {
+                train_step(
+                    model,
+                    &mut optimizer,
+                    1e-4,
+                    &produced.batch,
+                    options,
+                    produced.ahead.as_ref(),
+                    step,
+                    false,
+                    &device,
+                )
+            };
+            let (next, stats) = if args.edge_tensor_ops {
+                hybridpf_model::edge_autodiff::with_tensor_ops(step_once)
+            } else {
+                step_once()
+            };
             model = next;
             if step > 0 {
                 rows.push((
