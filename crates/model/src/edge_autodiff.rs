@@ -60,6 +60,19 @@ struct HostInputs {
 }
 
 impl HostInputs {
+    /// The parents' shapes, in [`edge_max`]'s order.
+    fn shapes(&self) -> [[usize; 2]; 5] {
+        let c = self.bias.len();
+        let rank = self.out.len() / c;
+        [
+            [self.centre.len() / c, c],
+            [self.neighbour.len() / c, c],
+            [rank, c],
+            [1, c],
+            [c, rank],
+        ]
+    }
+
     fn weights(&self) -> EdgeMaxWeights<'_> {
         EdgeMaxWeights {
             down: self.down.as_deref(),
@@ -70,13 +83,11 @@ impl HostInputs {
     }
 }
 
-/// What the backward reads: the inputs, the maximum's winners and the
-/// parents' shapes (in [`edge_max`]'s order).
+/// What the backward reads: the inputs and the maximum's winners.
 #[derive(Debug)]
 struct Saved {
     inputs: HostInputs,
     forward: EdgeMaxForward,
-    shapes: Vec<[usize; 2]>,
 }
 
 /// The backward step; `N` is 4 (centre, neighbour, out, bias) or 5 (and down).
@@ -111,9 +122,9 @@ impl<const N: usize> Backward<Flex, N> for EdgeMaxStep<N> {
             Some(g.bias),
             g.down,
         ];
-        for ((parent, value), shape) in ops.parents.iter().zip(values).zip(&saved.shapes) {
+        for ((parent, value), shape) in ops.parents.iter().zip(values).zip(inputs.shapes()) {
             if let (Some(node), Some(value)) = (parent, value) {
-                grads.register::<Flex>(node.id, flex(value, *shape));
+                grads.register::<Flex>(node.id, flex(value, shape));
             }
         }
     }
@@ -160,8 +171,6 @@ pub fn edge_max(
 ) -> Tensor<2> {
     let [rows, c] = centre.dims();
     let bias = bias.reshape([1, c]);
-    let mut shapes = vec![centre.dims(), neighbour.dims(), out.dims(), bias.dims()];
-    shapes.extend(down.as_ref().map(|d| d.dims()));
     let inputs = HostInputs {
         centre: floats(centre.clone()),
         neighbour: floats(neighbour.clone()),
@@ -180,11 +189,7 @@ pub fn edge_max(
         &inputs.weights(),
     );
     let output = flex(forward.values.clone(), [rows, c]);
-    let saved = Saved {
-        inputs,
-        forward,
-        shapes,
-    };
+    let saved = Saved { inputs, forward };
     let parents = [
         tracked(centre),
         tracked(neighbour),
