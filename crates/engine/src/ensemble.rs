@@ -86,6 +86,11 @@ impl<D: PatchDenoiser> RotationEnsemble<D> {
 }
 
 impl<D: PatchDenoiser> PatchDenoiser for RotationEnsemble<D> {
+    /// The levels of the patches as given (a level does not depend on the orientation).
+    fn patch_levels(&mut self, patches: &[Vec<[f32; 3]>]) -> Option<Vec<f64>> {
+        self.inner.patch_levels(patches)
+    }
+
     fn denoise(
         &mut self,
         patches: &[Vec<[f32; 3]>],

@@ -2,6 +2,7 @@
 //! (burn's pure-Rust `flex` backend) or, with the `wgpu` feature, a GPU.
 
 use burn::prelude::*;
+use hybridpf_model::noise_head::NoiseEstimator;
 use hybridpf_model::{HybridPf, PatchStep, denoise_patches};
 
 use crate::pipeline::{DenoiseError, PatchDenoiser};
@@ -44,6 +45,9 @@ const STILL: f32 = 1e-5;
 pub struct ModelDenoiser {
     pub model: HybridPf,
     pub device: Device,
+    /// A learned noise level per patch for `alpha=auto`
+    /// ([`PatchDenoiser::patch_levels`]); `None`: the residual estimator's.
+    pub noise_head: Option<NoiseEstimator>,
 }
 
 impl ModelDenoiser {
@@ -51,7 +55,14 @@ impl ModelDenoiser {
         Self {
             model: model.to_device(&device),
             device,
+            noise_head: None,
         }
+    }
+
+    /// Reads each patch's noise level with `head` instead of the residual estimator.
+    pub fn with_noise_head(mut self, head: NoiseEstimator) -> Self {
+        self.noise_head = Some(head);
+        self
     }
 
     /// The network on one batch of equally sized patches, as flat xyz values.
@@ -92,6 +103,12 @@ pub fn values_to_patches(values: &[f32], n: usize) -> Vec<Vec<[f32; 3]>> {
 }
 
 impl PatchDenoiser for ModelDenoiser {
+    fn patch_levels(&mut self, patches: &[Vec<[f32; 3]>]) -> Option<Vec<f64>> {
+        self.noise_head
+            .as_ref()?
+            .patch_levels(&self.model, patches, &self.device)
+    }
+
     fn denoise(
         &mut self,
         patches: &[Vec<[f32; 3]>],

@@ -18,6 +18,7 @@ pub use executor::{BackendKind, ModelDenoiser};
 pub use patching::{DEFAULT_COVERAGE, PatchConfig, PatchPlan};
 pub use pipeline::{
     DenoiseError, Identity, PatchDenoiser, PlannedSteps, StepRule, filter_positions, plan_steps,
+    plan_steps_with,
 };
 pub use queue::{Engine, EngineError, QueueConfig, Timings};
 pub use tiles::{TileConfig, filter_positions_tiled};

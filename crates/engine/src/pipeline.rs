@@ -24,6 +24,14 @@ pub trait PatchDenoiser {
         iterations: usize,
         steps: &[PatchStep],
     ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError>;
+
+    /// Each patch's noise level (fraction of the unit sphere's radius) as
+    /// a learned estimator reads it from the patch, where the denoiser has
+    /// one; `None`: `alpha=auto` takes the residual estimator's
+    /// ([`NoiseField`]).
+    fn patch_levels(&mut self, _patches: &[Vec<[f32; 3]>]) -> Option<Vec<f64>> {
+        None
+    }
 }
 
 /// Zero denoising steps: every patch comes back as it went in.
@@ -129,7 +137,20 @@ impl PlannedSteps {
 /// Each patch's steps under `rule`. The CLI, the service and the trainer's
 /// validation all step patches through here.
 pub fn plan_steps(points: &[[f64; 3]], plan: &PatchPlan, rule: &StepRule) -> PlannedSteps {
+    plan_steps_with(points, plan, rule, None)
+}
+
+/// [`plan_steps`], with `alpha=auto` taking each patch's level from
+/// `learned` (one per patch of the plan, [`PatchDenoiser::patch_levels`])
+/// and the whole cloud's as their median, instead of the residual estimator.
+pub fn plan_steps_with(
+    points: &[[f64; 3]],
+    plan: &PatchPlan,
+    rule: &StepRule,
+    learned: Option<&[f64]>,
+) -> PlannedSteps {
     let patches = plan.patches.len();
+    let learned = learned.filter(|l| l.len() == patches && !l.is_empty());
     match rule {
         StepRule::Fixed(schedule) => PlannedSteps {
             iterations: schedule.iterations,
@@ -148,17 +169,27 @@ pub fn plan_steps(points: &[[f64; 3]], plan: &PatchPlan, rule: &StepRule) -> Pla
             }
         }
         StepRule::Auto { table, iterations } => {
-            let field = NoiseField::estimate(points);
-            let cloud_level = field.as_ref().map_or(0.0, |f| f.cloud_level());
-            let levels: Vec<f64> = plan
-                .patches
-                .iter()
-                .map(|p| {
-                    field.as_ref().map_or(cloud_level, |f| {
-                        f.level_of(p.members.iter().map(|&m| m as usize))
-                    })
-                })
-                .collect();
+            let (estimated, cloud_level, levels) = match learned {
+                Some(levels) => {
+                    let mut sorted = levels.to_vec();
+                    sorted.sort_by(f64::total_cmp);
+                    (true, sorted[sorted.len() / 2], levels.to_vec())
+                }
+                None => {
+                    let field = NoiseField::estimate(points);
+                    let cloud_level = field.as_ref().map_or(0.0, |f| f.cloud_level());
+                    let levels: Vec<f64> = plan
+                        .patches
+                        .iter()
+                        .map(|p| {
+                            field.as_ref().map_or(cloud_level, |f| {
+                                f.level_of(p.members.iter().map(|&m| m as usize))
+                            })
+                        })
+                        .collect();
+                    (field.is_some(), cloud_level, levels)
+                }
+            };
             let bound = table.as_ref().map_or(
                 hybridpf_model::inference::PAPER_SCHEDULE.bound_sigmas,
                 |t| t.bound_sigmas,
@@ -176,10 +207,10 @@ pub fn plan_steps(points: &[[f64; 3]], plan: &PatchPlan, rule: &StepRule) -> Pla
             let quiet_gain = table.as_ref().and_then(|t| t.quiet_gain);
             let steps = levels
                 .iter()
-                .map(|&level| match field {
+                .map(|&level| match estimated {
                     // Too few points to estimate anything: no bound, as is.
-                    None => PatchStep::unbounded(schedule.alpha),
-                    Some(_) => PatchStep {
+                    false => PatchStep::unbounded(schedule.alpha),
+                    true => PatchStep {
                         alpha: schedule.alpha,
                         velocity_steps,
                         max_displacement: bound.map_or(f32::INFINITY, |b| (b * level) as f32),
@@ -243,9 +274,13 @@ pub fn filter_core(
         return Ok((points.to_vec(), planned));
     }
     let plan = PatchPlan::with_core(points, config, core);
-    let planned = plan_steps(points, &plan, rule);
     let total = plan.patches.len();
     let inputs: Vec<Vec<[f32; 3]>> = (0..total).map(|p| plan.patch_input(points, p)).collect();
+    let learned = match rule {
+        StepRule::Auto { .. } => denoiser.patch_levels(&inputs),
+        _ => None,
+    };
+    let planned = plan_steps_with(points, &plan, rule, learned.as_deref());
     let mut outputs = Vec::with_capacity(total);
     let batch = batch.max(1);
     for (chunk, steps) in inputs.chunks(batch).zip(planned.steps.chunks(batch)) {
@@ -384,14 +419,81 @@ mod tests {
         assert!(gains.iter().any(|&g| g < median) && gains.iter().any(|&g| g > median));
         // Too few points for an estimate: the network runs unbounded.
         let tiny = &pts[..100];
-        let plan = PatchPlan::new(tiny, &config);
-        let planned = plan_steps(tiny, &plan, &rule);
+        let plan_tiny = PatchPlan::new(tiny, &config);
+        let planned = plan_steps(tiny, &plan_tiny, &rule);
         assert!(
             planned
                 .steps
                 .iter()
                 .all(|s| s.max_displacement.is_infinite())
         );
+
+        // Learned levels replace the residual estimator's, patch for patch;
+        // the cloud takes their median, and a list of the wrong length is ignored.
+        let learned: Vec<f64> = (0..plan.patches.len())
+            .map(|p| 0.001 * (1 + p % 5) as f64)
+            .collect();
+        let planned = plan_steps_with(&pts, &plan, &rule, Some(&learned));
+        assert_eq!(planned.levels, learned);
+        let mut sorted = learned.clone();
+        sorted.sort_by(f64::total_cmp);
+        assert_eq!(planned.cloud_level, Some(sorted[sorted.len() / 2]));
+        for (step, level) in planned.steps.iter().zip(&learned) {
+            assert!((step.max_displacement as f64 - bound * level).abs() < 1e-9);
+        }
+        assert_eq!(
+            plan_steps_with(&pts, &plan, &rule, Some(&learned[1..])),
+            plan_steps(&pts, &plan, &rule)
+        );
+    }
+
+    #[test]
+    fn alpha_auto_asks_the_denoiser_for_learned_levels() {
+        // A denoiser that reads every patch at 1 % and moves nothing: the
+        // plan takes its levels; a fixed rule never asks.
+        struct Reads(usize);
+        impl PatchDenoiser for Reads {
+            fn denoise(
+                &mut self,
+                patches: &[Vec<[f32; 3]>],
+                _iterations: usize,
+                _steps: &[PatchStep],
+            ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
+                Ok(patches.to_vec())
+            }
+            fn patch_levels(&mut self, patches: &[Vec<[f32; 3]>]) -> Option<Vec<f64>> {
+                self.0 += 1;
+                Some(vec![0.01; patches.len()])
+            }
+        }
+        let pts: Vec<[f64; 3]> = (0..3000)
+            .map(|i| [(i % 60) as f64 / 30.0, (i / 60) as f64 / 30.0, 0.0])
+            .collect();
+        let config = PatchConfig {
+            patch_size: 200,
+            coverage: 1.5,
+        };
+        let auto = StepRule::Auto {
+            table: None,
+            iterations: None,
+        };
+        let mut reads = Reads(0);
+        let (out, planned) = filter_positions(&pts, &config, &mut reads, &auto, 8, &mut |_, _| {})
+            .unwrap();
+        assert_eq!(out, pts);
+        assert_eq!(reads.0, 1);
+        assert_eq!(planned.cloud_level, Some(0.01));
+        assert!(planned.levels.iter().all(|&l| l == 0.01));
+        filter_positions(
+            &pts,
+            &config,
+            &mut reads,
+            &StepRule::Fixed(StepSchedule::default()),
+            8,
+            &mut |_, _| {},
+        )
+        .unwrap();
+        assert_eq!(reads.0, 1);
     }
 
     #[test]

@@ -16,6 +16,7 @@ pub mod import;
 pub mod inference;
 pub mod knn;
 pub mod network;
+pub mod noise_head;
 pub mod simd;
 pub mod weights;
 

@@ -384,6 +384,25 @@ pub struct DrawnPatch {
     pub shape: usize,
     /// The noise level σ at the patch's seed (0: clean).
     pub sigma: f32,
+    /// The noise's kind (Gaussian for the fixed and log-uniform levels).
+    pub kind: NoiseKind,
+    /// The patch's scale factor after selection (in [0.8, 1.2]).
+    pub scale: f32,
+}
+
+impl DrawnPatch {
+    /// The noise at the seed as the RMS per coordinate of its vectors, in
+    /// the patch's frame (its scale applied): one number for every kind.
+    pub fn rms_sigma(&self) -> f32 {
+        let per_coordinate = match self.kind {
+            NoiseKind::Gaussian | NoiseKind::NonIsotropic => 1.0,
+            // Uniform in the ball of radius σ: E‖n‖² = 3σ²/5.
+            NoiseKind::Uniform => 0.2f32.sqrt(),
+            // Laplace of scale b per coordinate: variance 2b².
+            NoiseKind::Laplace => 2.0f32.sqrt(),
+        };
+        self.sigma * per_coordinate * self.scale
+    }
 }
 
 /// Draws batch number `index` of a run seeded with `seed`: the same batch
@@ -440,6 +459,8 @@ fn draw_patch(
             .position(|s| std::ptr::eq(s, shape))
             .expect("picked from the shapes"),
         sigma: 0.0,
+        kind: NoiseKind::Gaussian,
+        scale: 1.0,
     };
     let clean = &shape.clouds[rng.random_range(0..shape.clouds.len())];
     let n = clean.len();
@@ -447,6 +468,7 @@ fn draw_patch(
     let (noisy, seed) = match noise.draw_mixed(rng) {
         Some(patch) => {
             drawn.sigma = patch.sigma;
+            drawn.kind = patch.kind;
             // The seed first: a graded level is centred on it.
             let seed = rng.random_range(0..n);
             (mixed_noise(clean, clean[seed], patch, rng), seed)
@@ -487,6 +509,7 @@ fn draw_patch(
     let t: f32 = rng.random_range(1e-8..1.0);
     let centre = [0, 1, 2].map(|a| t * clean[seed][a] + (1.0 - t) * s[a]);
     let scale: f32 = rng.random_range(0.8..1.2);
+    drawn.scale = scale;
     let rotation = random_rotation(rng);
     let place = |p: [f32; 3]| {
         let c = [0, 1, 2].map(|a| (p[a] - centre[a]) * scale);
@@ -745,6 +768,30 @@ mod tests {
             serde_json::from_str::<NoiseLevels>(&serde_json::to_string(&noise).unwrap()).unwrap(),
             noise
         );
+    }
+
+    #[test]
+    fn a_patch_records_its_noise_as_the_rms_of_its_vectors() {
+        // Quiet noise on a wide plane: the nearest-point selection keeps
+        // every kind's vectors whole, so the recorded level is what the
+        // vectors of each patch measure, whatever the kind and scale.
+        let shapes = vec![grid_shape()];
+        let noise = NoiseLevels::Mixed {
+            clean: 0.0,
+            min: 0.001,
+            max: 0.004,
+            graded: 0.0,
+        };
+        let b = draw_batch(&shapes, 60, 400, noise, 8, 0);
+        let mut kinds = std::collections::HashSet::new();
+        for (p, drawn) in b.drawn.iter().enumerate() {
+            kinds.insert(format!("{:?}", drawn.kind));
+            assert!((0.8..1.2).contains(&drawn.scale), "{}", drawn.scale);
+            let ratio = patch_rms(&b, p) / drawn.rms_sigma();
+            // 1200 coordinates: the RMS of Laplace vectors varies by about ±8 %.
+            assert!((0.8..1.25).contains(&ratio), "{drawn:?}: {ratio}");
+        }
+        assert_eq!(kinds.len(), 3);
     }
 
     #[test]

@@ -5,6 +5,7 @@ mod auction;
 mod checkpoint;
 mod data;
 mod emd;
+mod noise_head;
 mod probe;
 mod procedural;
 mod step;
@@ -47,6 +48,12 @@ enum Command {
     /// The training objective of model records on fresh patches of a run's
     /// data, per noise level and shape kind.
     Probe(probe::ProbeArgs),
+    /// Fit the learned per-patch noise level on patches of a run's training
+    /// shapes, labelled with the noise added.
+    NoiseHead(noise_head::NoiseHeadArgs),
+    /// Read the noise level of whole clouds with the residual estimator and
+    /// a noise head, against the level added.
+    NoiseLevels(noise_head::NoiseLevelsArgs),
 }
 
 /// Where the meshes are and where sampled clouds are cached.
@@ -132,6 +139,7 @@ impl ValidationArgs {
             dump: None,
             velocity_reference: false,
             ensemble: self.val_ensemble,
+            noise_head: None,
         }
     }
 }
@@ -206,6 +214,10 @@ struct ValidateArgs {
     /// (whose record must still be given; only its schedule is unused).
     #[arg(long)]
     reference_vm: Option<PathBuf>,
+    /// `alpha=auto` reads each patch's noise level with this learned head
+    /// (`hybridpf-train noise-head`) instead of the residual estimator.
+    #[arg(long)]
+    noise_head: Option<PathBuf>,
     /// The coverage the VelocityModule reference is patched at (its test
     /// script's seed_k is 6).
     #[arg(long, default_value_t = 6.0)]
@@ -261,6 +273,11 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
         };
     }
     plan.dump = args.dump.clone();
+    plan.noise_head = args
+        .noise_head
+        .as_ref()
+        .map(|p| hybridpf_model::noise_head::NoiseEstimator::load(p, &device))
+        .transpose()?;
     plan.graded = match args.graded.as_deref() {
         None => None,
         Some(&[from, to]) if from >= 0.0 && to >= 0.0 => Some((from, to)),
@@ -406,6 +423,8 @@ fn main() -> ExitCode {
         Command::Train(args) => train::run(args),
         Command::Measure(args) => train::measure(args),
         Command::Probe(args) => probe::probe(args),
+        Command::NoiseHead(args) => noise_head::fit(args),
+        Command::NoiseLevels(args) => noise_head::read_levels(args),
         Command::Validate(args) => run_validate(args),
         Command::Prepare(args) => run_prepare(args),
     };

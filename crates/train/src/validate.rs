@@ -70,6 +70,9 @@ pub struct ValidationPlan {
     pub velocity_reference: bool,
     /// Orientations of the test-time rotation ensemble (1: none).
     pub ensemble: usize,
+    /// `alpha=auto` reads each patch's level with this learned head
+    /// instead of the residual estimator.
+    pub noise_head: Option<hybridpf_model::noise_head::NoiseEstimator>,
 }
 
 /// The LongModule alone as StraightPCF's VelocityModule: 4 Euler steps of
@@ -129,10 +132,11 @@ pub fn validate(
             device: device.clone(),
         })
     } else {
-        Box::new(RotationEnsemble::new(
-            ModelDenoiser::new(model.clone(), device.clone()),
-            plan.ensemble,
-        ))
+        let mut denoiser = ModelDenoiser::new(model.clone(), device.clone());
+        if let Some(head) = &plan.noise_head {
+            denoiser = denoiser.with_noise_head(head.clone());
+        }
+        Box::new(RotationEnsemble::new(denoiser, plan.ensemble))
     };
     let mut results = Vec::new();
     for file in meshes {
