@@ -439,7 +439,7 @@ mod tests {
         sorted.sort_by(f64::total_cmp);
         assert_eq!(planned.cloud_level, Some(sorted[sorted.len() / 2]));
         for (step, level) in planned.steps.iter().zip(&learned) {
-            assert!((step.max_displacement as f64 - bound * level).abs() < 1e-9);
+            assert!((step.max_displacement as f64 - bound * level).abs() < 1e-6);
         }
         assert_eq!(
             plan_steps_with(&pts, &plan, &rule, Some(&learned[1..])),

@@ -6,8 +6,9 @@
 //! units (the pipeline's patch frame):
 //! * the per-channel mean and standard deviation over the points of E_L's
 //!   first two layers' outputs (the published VelocityModule's, frozen in
-//!   every model this project trains, so one head serves them all): the
-//!   velocity network's own view of the local geometry and noise;
+//!   every `paper` and `lite` model this project trains, so one head serves
+//!   them; a model of other widths gets no learned levels): the velocity
+//!   network's own view of the local geometry and noise;
 //! * the log of the patch's RMS radius about its centroid (the point
 //!   spacing, against which noise is large or small);
 //! * for the 8, 16 and 32 nearest points of every point, the log of the
@@ -213,8 +214,9 @@ pub struct NoiseHead {
 }
 
 impl NoiseHead {
-    /// ln σ for clean patches (0.05 % of the unit sphere's radius), the
-    /// lowest level the head is trained to read.
+    /// The lowest σ the head is trained to read (0.05 % of the unit
+    /// sphere's radius): the label of clean patches, and of noisy ones
+    /// quieter than that.
     pub const FLOOR: f64 = 5e-4;
 
     /// `x`: [B, F] standardised features → [B] ln σ.
@@ -270,12 +272,13 @@ pub struct NoiseEstimator {
 }
 
 impl NoiseEstimator {
-    /// σ per patch (patch-frame units) from [`patch_features`] rows.
+    /// σ per patch (patch-frame units) from [`patch_features`] rows; none
+    /// where the rows are not whole rows of the head's width.
     pub fn levels(&self, features: &[f32], device: &Device) -> Vec<f64> {
         let mut rows = features.to_vec();
         self.meta.standardise(&mut rows);
         let b = rows.len() / self.meta.features;
-        if b == 0 {
+        if b == 0 || rows.len() != b * self.meta.features {
             return Vec::new();
         }
         let x = Tensor::<2>::from_data(TensorData::new(rows, [b, self.meta.features]), device);
@@ -290,7 +293,8 @@ impl NoiseEstimator {
     /// σ of each patch (lists of equally many points in unit-sphere units,
     /// the pipeline's patch frame), with E_L's first two layers of `front`
     /// (run with the CPU kernels whatever `device` the head is on). `None`
-    /// where a patch has too few points for the first graph.
+    /// where a patch has too few points for the first graph, or `front`'s
+    /// layers are not the widths the head was fitted on.
     pub fn patch_levels(
         &self,
         front: &HybridPf,
@@ -310,6 +314,9 @@ impl NoiseEstimator {
                 c: 3,
             };
             let layers = long_front_rows(front, &x);
+            if feature_count(layers.h1.c, layers.h2.c) != self.meta.features {
+                return None;
+            }
             levels.extend(self.levels(&patch_features(&x, &layers), device));
         }
         Some(levels)
@@ -368,6 +375,20 @@ mod tests {
         let upper = [m(0, 0), m(0, 1), m(0, 2), m(1, 1), m(1, 2), m(2, 2)];
         assert!((smallest_eigenvalue(&upper) - 1.0).abs() < 1e-12);
         assert_eq!(smallest_eigenvalue(&[2.0, 0.0, 0.0, 5.0, 0.0, 0.5]), 0.5);
+        // diag(0.3, 2, 5) under a rotation with every off-diagonal term.
+        let (a, b, g) = (0.4f64, -1.1f64, 2.3f64);
+        let rx = [[1.0, 0.0, 0.0], [0.0, a.cos(), -a.sin()], [0.0, a.sin(), a.cos()]];
+        let ry = [[b.cos(), 0.0, b.sin()], [0.0, 1.0, 0.0], [-b.sin(), 0.0, b.cos()]];
+        let rz = [[g.cos(), -g.sin(), 0.0], [g.sin(), g.cos(), 0.0], [0.0, 0.0, 1.0]];
+        let mul = |p: [[f64; 3]; 3], q: [[f64; 3]; 3]| {
+            [0, 1, 2].map(|i| [0, 1, 2].map(|j| (0..3).map(|k| p[i][k] * q[k][j]).sum::<f64>()))
+        };
+        let r = mul(rz, mul(ry, rx));
+        let d = [0.3, 2.0, 5.0];
+        let m = |i: usize, j: usize| (0..3).map(|k| r[i][k] * d[k] * r[j][k]).sum::<f64>();
+        let upper = [m(0, 0), m(0, 1), m(0, 2), m(1, 1), m(1, 2), m(2, 2)];
+        assert!(upper[1].abs() > 0.1 && upper[2].abs() > 0.1 && upper[4].abs() > 0.1);
+        assert!((smallest_eigenvalue(&upper) - 0.3).abs() < 1e-12);
         // A flat neighbourhood has no thickness.
         let flat: Vec<[f64; 3]> = (0..16).map(|i| [(i % 4) as f64, (i / 4) as f64, 0.0]).collect();
         assert!(smallest_eigenvalue(&covariance(&flat)).abs() < 1e-12);
@@ -429,6 +450,9 @@ mod tests {
             loaded.levels(&rows, &device),
             estimator.levels(&rows, &device)
         );
+        assert_eq!(loaded.levels(&rows, &device).len(), 2);
+        // Rows of another width are not read.
+        assert!(loaded.levels(&rows[1..], &device).is_empty());
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }

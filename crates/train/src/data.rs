@@ -788,10 +788,13 @@ mod tests {
             kinds.insert(format!("{:?}", drawn.kind));
             assert!((0.8..1.2).contains(&drawn.scale), "{}", drawn.scale);
             let ratio = patch_rms(&b, p) / drawn.rms_sigma();
-            // 1200 coordinates: the RMS of Laplace vectors varies by about ±8 %.
-            assert!((0.8..1.25).contains(&ratio), "{drawn:?}: {ratio}");
+            // 1200 coordinates: the RMS of Laplace vectors varies by about
+            // ±3 % (one standard deviation), Gaussian ±2 %; tighter than the
+            // scale's spread, so a level without its scale fails.
+            assert!((0.88..1.12).contains(&ratio), "{drawn:?}: {ratio}");
         }
         assert_eq!(kinds.len(), 3);
+        assert!(b.drawn.iter().any(|d| d.scale < 0.85) && b.drawn.iter().any(|d| d.scale > 1.15));
     }
 
     #[test]

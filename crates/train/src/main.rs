@@ -278,6 +278,21 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
         .as_ref()
         .map(|p| hybridpf_model::noise_head::NoiseEstimator::load(p, &device))
         .transpose()?;
+    if let Some(head) = &plan.noise_head {
+        // Else alpha=auto would fall back to the residual estimator unseen.
+        let [c1, c2, _] = meta.config.long_widths;
+        if plan.velocity_reference {
+            return Err("--noise-head does not apply to --reference-vm".into());
+        }
+        if hybridpf_model::noise_head::feature_count(c1, c2) != head.meta.features {
+            return Err(format!(
+                "--noise-head reads {} features; {}'s E_L layers give {}",
+                head.meta.features,
+                args.model.display(),
+                hybridpf_model::noise_head::feature_count(c1, c2)
+            ));
+        }
+    }
     plan.graded = match args.graded.as_deref() {
         None => None,
         Some(&[from, to]) if from >= 0.0 && to >= 0.0 => Some((from, to)),
