@@ -478,8 +478,8 @@ mod tests {
             iterations: None,
         };
         let mut reads = Reads(0);
-        let (out, planned) = filter_positions(&pts, &config, &mut reads, &auto, 8, &mut |_, _| {})
-            .unwrap();
+        let (out, planned) =
+            filter_positions(&pts, &config, &mut reads, &auto, 8, &mut |_, _| {}).unwrap();
         assert_eq!(out, pts);
         assert_eq!(reads.0, 1);
         assert_eq!(planned.cloud_level, Some(0.01));

@@ -98,7 +98,11 @@ fn rms_radius(points: &[f32]) -> f64 {
     }
     let ms: f64 = points
         .chunks_exact(3)
-        .map(|p| (0..3).map(|a| (p[a] as f64 - centre[a]).powi(2)).sum::<f64>())
+        .map(|p| {
+            (0..3)
+                .map(|a| (p[a] as f64 - centre[a]).powi(2))
+                .sum::<f64>()
+        })
         .sum::<f64>()
         / n;
     ms.sqrt()
@@ -308,7 +312,10 @@ impl NoiseEstimator {
         let mut levels = Vec::with_capacity(patches.len());
         for chunk in patches.chunks(LEVEL_BATCH) {
             let x = Rows {
-                values: chunk.iter().flat_map(|p| p.iter().flatten().copied()).collect(),
+                values: chunk
+                    .iter()
+                    .flat_map(|p| p.iter().flatten().copied())
+                    .collect(),
                 b: chunk.len(),
                 n,
                 c: 3,
@@ -377,9 +384,21 @@ mod tests {
         assert_eq!(smallest_eigenvalue(&[2.0, 0.0, 0.0, 5.0, 0.0, 0.5]), 0.5);
         // diag(0.3, 2, 5) under a rotation with every off-diagonal term.
         let (a, b, g) = (0.4f64, -1.1f64, 2.3f64);
-        let rx = [[1.0, 0.0, 0.0], [0.0, a.cos(), -a.sin()], [0.0, a.sin(), a.cos()]];
-        let ry = [[b.cos(), 0.0, b.sin()], [0.0, 1.0, 0.0], [-b.sin(), 0.0, b.cos()]];
-        let rz = [[g.cos(), -g.sin(), 0.0], [g.sin(), g.cos(), 0.0], [0.0, 0.0, 1.0]];
+        let rx = [
+            [1.0, 0.0, 0.0],
+            [0.0, a.cos(), -a.sin()],
+            [0.0, a.sin(), a.cos()],
+        ];
+        let ry = [
+            [b.cos(), 0.0, b.sin()],
+            [0.0, 1.0, 0.0],
+            [-b.sin(), 0.0, b.cos()],
+        ];
+        let rz = [
+            [g.cos(), -g.sin(), 0.0],
+            [g.sin(), g.cos(), 0.0],
+            [0.0, 0.0, 1.0],
+        ];
         let mul = |p: [[f64; 3]; 3], q: [[f64; 3]; 3]| {
             [0, 1, 2].map(|i| [0, 1, 2].map(|j| (0..3).map(|k| p[i][k] * q[k][j]).sum::<f64>()))
         };
@@ -390,7 +409,9 @@ mod tests {
         assert!(upper[1].abs() > 0.1 && upper[2].abs() > 0.1 && upper[4].abs() > 0.1);
         assert!((smallest_eigenvalue(&upper) - 0.3).abs() < 1e-12);
         // A flat neighbourhood has no thickness.
-        let flat: Vec<[f64; 3]> = (0..16).map(|i| [(i % 4) as f64, (i / 4) as f64, 0.0]).collect();
+        let flat: Vec<[f64; 3]> = (0..16)
+            .map(|i| [(i % 4) as f64, (i / 4) as f64, 0.0])
+            .collect();
         assert!(smallest_eigenvalue(&covariance(&flat)).abs() < 1e-12);
     }
 
@@ -400,7 +421,11 @@ mod tests {
         // offset: every neighbourhood is about 0.002 thick.
         let mut points = Vec::new();
         for i in 0..1600 {
-            let z = if (i % 40 + i / 40) % 2 == 0 { 0.002 } else { -0.002 };
+            let z = if (i % 40 + i / 40) % 2 == 0 {
+                0.002
+            } else {
+                -0.002
+            };
             points.extend([(i % 40) as f32 * 0.01, (i / 40) as f32 * 0.01, z]);
         }
         let k = 32;

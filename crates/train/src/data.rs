@@ -361,6 +361,20 @@ pub fn load_procedural_shapes(
         .collect()
 }
 
+/// A run's training shapes: its training meshes (those `training` names)
+/// and, where it has one, its procedural pool.
+pub fn load_run_shapes(
+    cache: &Path,
+    training: &[MeshFile],
+    procedural: Option<&ProceduralShapes>,
+) -> Result<Vec<TrainingShape>, DataError> {
+    let mut shapes = load_training_shapes(cache, training)?;
+    if let Some(pool) = procedural {
+        shapes.extend(load_procedural_shapes(cache, pool)?);
+    }
+    Ok(shapes)
+}
+
 /// A batch of index-paired patches, each [patch_size × 3] row-major and
 /// centred on its seed's interpolated position (spec §3.2 step 7).
 #[derive(Clone, Debug, PartialEq)]

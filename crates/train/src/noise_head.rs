@@ -14,15 +14,13 @@ use clap::Args;
 use hybridpf_engine::{PatchConfig, PatchPlan};
 use hybridpf_model::cpu::Rows;
 use hybridpf_model::cpu_forward::long_front_rows;
-use hybridpf_model::noise_head::{
-    NoiseEstimator, NoiseHead, NoiseHeadMeta, patch_features,
-};
+use hybridpf_model::noise_head::{NoiseEstimator, NoiseHead, NoiseHeadMeta, patch_features};
 use hybridpf_model::{HybridPf, weights};
 use hybridpf_pointcloud::UnitSphere;
 use hybridpf_pointcloud::noise::{NoiseKind, add_noise};
 use hybridpf_pointcloud::noise_level::NoiseField;
-use rand::seq::SliceRandom;
 use rand::SeedableRng;
+use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 
 use crate::checkpoint::Run;
@@ -128,24 +126,21 @@ pub fn fit(args: NoiseHeadArgs) -> Result<(), String> {
     let run = Run::new(&args.run);
     let config = run.config().map_err(|e| e.to_string())?;
     if args.seed == config.seed || args.seed.wrapping_add(1) == config.seed {
-        return Err("--seed must differ from the run's: the head is not fitted on its batches".into());
+        return Err(
+            "--seed must differ from the run's: the head is not fitted on its batches".into(),
+        );
     }
     let device = args.backend.device()?;
     let (front, _) = weights::load(&args.front, &device)
         .map_err(|e| format!("{}: {e}", args.front.display()))?;
     let (train_meshes, _) = data::split_meshes(&args.data.meshes).map_err(|e| e.to_string())?;
-    let mut shapes =
-        data::load_training_shapes(&args.data.cache, &train_meshes).map_err(|e| e.to_string())?;
-    if let Some(pool) = &config.procedural {
-        shapes.extend(
-            data::load_procedural_shapes(&args.data.cache, pool).map_err(|e| e.to_string())?,
-        );
-    }
+    let shapes = data::load_run_shapes(&args.data.cache, &train_meshes, config.procedural.as_ref())
+        .map_err(|e| e.to_string())?;
     let started = Instant::now();
     let (mut features, labels) =
         labelled_patches(&front, &shapes, &config, args.seed, args.patches);
     let check_count = (args.patches / 8).max(1);
-    let (mut check_features, check_labels) =
+    let (check_features, check_labels) =
         labelled_patches(&front, &shapes, &config, args.seed + 1, check_count);
     let width = features.len() / labels.len().max(1);
     println!(
@@ -167,7 +162,6 @@ pub fn fit(args: NoiseHeadArgs) -> Result<(), String> {
         provenance: String::new(),
     };
     meta.standardise(&mut features);
-    meta.standardise(&mut check_features);
 
     let train_device = device.clone().autodiff();
     let mut head = meta.config().init(&train_device);
@@ -186,7 +180,9 @@ pub fn fit(args: NoiseHeadArgs) -> Result<(), String> {
     for epoch in 0..args.epochs {
         order.shuffle(&mut rng);
         // Cosine decay of the rate over the epochs.
-        let lr = args.lr * 0.5 * (1.0 + (std::f64::consts::PI * epoch as f64 / args.epochs as f64).cos());
+        let lr = args.lr
+            * 0.5
+            * (1.0 + (std::f64::consts::PI * epoch as f64 / args.epochs as f64).cos());
         let mut total = 0.0f64;
         for chunk in order.chunks(args.batch) {
             let rows: Vec<f32> = chunk
@@ -194,7 +190,8 @@ pub fn fit(args: NoiseHeadArgs) -> Result<(), String> {
                 .flat_map(|&i| features[i * width..(i + 1) * width].iter().copied())
                 .collect();
             let want: Vec<f32> = chunk.iter().map(|&i| labels[i]).collect();
-            let x = Tensor::<2>::from_data(TensorData::new(rows, [chunk.len(), width]), &train_device);
+            let x =
+                Tensor::<2>::from_data(TensorData::new(rows, [chunk.len(), width]), &train_device);
             let y = Tensor::<1>::from_data(TensorData::new(want, [chunk.len()]), &train_device);
             let loss = (head.forward(x) - y).abs().mean();
             total += loss.clone().into_scalar::<f32>() as f64 * chunk.len() as f64;
@@ -239,13 +236,15 @@ pub fn fit(args: NoiseHeadArgs) -> Result<(), String> {
 }
 
 /// Per band of true σ (patch frame), the median and worst σ̂/σ of noisy
-/// patches, and the median reading of clean ones.
-fn ratio_report(estimator: &NoiseEstimator, features: &[f32], labels: &[f32], device: &Device) -> String {
-    // The features are standardised already: read them through an identity standardisation.
-    let mut plain = estimator.clone();
-    plain.meta.input_mean = vec![0.0; plain.meta.features];
-    plain.meta.input_scale = vec![1.0; plain.meta.features];
-    let read = plain.levels(features, device);
+/// patches, and the median reading of clean ones (`features` as
+/// [`patch_features`] gives them).
+fn ratio_report(
+    estimator: &NoiseEstimator,
+    features: &[f32],
+    labels: &[f32],
+    device: &Device,
+) -> String {
+    let read = estimator.levels(features, device);
     let floor = NoiseHead::FLOOR.ln() as f32;
     let mut clean: Vec<f64> = Vec::new();
     let bands = [(0.0, 0.0025), (0.0025, 0.01), (0.01, 1.0)];
@@ -269,7 +268,11 @@ fn ratio_report(estimator: &NoiseEstimator, features: &[f32], labels: &[f32], de
     for (b, &(lo, hi)) in bands.iter().enumerate() {
         let r = &mut ratios[b];
         let within = r.iter().filter(|v| (0.75..=1.25).contains(*v)).count();
-        let worst = r.iter().copied().fold(1.0f64, |w, v| if (v.ln()).abs() > w.ln().abs() { v } else { w });
+        let worst =
+            r.iter().copied().fold(
+                1.0f64,
+                |w, v| if (v.ln()).abs() > w.ln().abs() { v } else { w },
+            );
         parts.push(format!(
             "σ {:.2}–{:.2} %: median {:.3}, {} of {} within ±25 %, worst {:.2}",
             lo * 100.0,
@@ -307,7 +310,11 @@ pub struct NoiseLevelsArgs {
     pub training_meshes: bool,
     #[arg(long, value_delimiter = ',', default_value = "10000,50000")]
     pub points: Vec<usize>,
-    #[arg(long, value_delimiter = ',', default_value = "0,0.0025,0.005,0.01,0.02,0.03")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "0,0.0025,0.005,0.01,0.02,0.03"
+    )]
     pub levels: Vec<f64>,
     #[arg(long, default_value = "gaussian")]
     pub noise: NoiseKind,
@@ -385,11 +392,14 @@ pub fn read_levels(args: NoiseLevelsArgs) -> Result<(), String> {
         .map(std::fs::File::create)
         .transpose()
         .map_err(|e| e.to_string())?;
-    println!("| mesh | points | noise | level | truth % | residual σ̂/σ | head σ̂/σ | head patches σ̂/σ |");
+    println!(
+        "| mesh | points | noise | level | truth % | residual σ̂/σ | head σ̂/σ | head patches σ̂/σ |"
+    );
     println!("|---|---|---|---|---|---|---|---|");
     for file in &meshes {
         for &points in &args.points {
-            let clean = data::cached_sample(&args.data.cache, file, points).map_err(|e| e.to_string())?;
+            let clean =
+                data::cached_sample(&args.data.cache, file, points).map_err(|e| e.to_string())?;
             let radius = UnitSphere::of(&clean).ok_or("empty cloud")?.radius;
             for &level in &args.levels {
                 // The validation's seed per cell: the same noisy clouds as `validate`.
@@ -429,7 +439,9 @@ pub fn read_levels(args: NoiseLevelsArgs) -> Result<(), String> {
                 };
                 let range = match head_patches {
                     None => "–".to_string(),
-                    Some((lo, hi)) if truth == 0.0 => format!("{:.3}–{:.3} %", lo * 100.0, hi * 100.0),
+                    Some((lo, hi)) if truth == 0.0 => {
+                        format!("{:.3}–{:.3} %", lo * 100.0, hi * 100.0)
+                    }
                     Some((lo, hi)) => format!("{:.2}–{:.2}", lo / truth, hi / truth),
                 };
                 println!(
@@ -445,8 +457,12 @@ pub fn read_levels(args: NoiseLevelsArgs) -> Result<(), String> {
                 );
                 if let Some(out) = json.as_mut() {
                     use std::io::Write;
-                    writeln!(out, "{}", serde_json::to_string(&reading).expect("serialises"))
-                        .map_err(|e| e.to_string())?;
+                    writeln!(
+                        out,
+                        "{}",
+                        serde_json::to_string(&reading).expect("serialises")
+                    )
+                    .map_err(|e| e.to_string())?;
                 }
             }
         }

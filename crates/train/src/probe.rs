@@ -67,13 +67,8 @@ pub fn probe(args: ProbeArgs) -> Result<(), String> {
     }
     let device = args.backend.device()?;
     let (train_meshes, _) = data::split_meshes(&args.data.meshes).map_err(|e| e.to_string())?;
-    let mut shapes =
-        data::load_training_shapes(&args.data.cache, &train_meshes).map_err(|e| e.to_string())?;
-    if let Some(pool) = &config.procedural {
-        shapes.extend(
-            data::load_procedural_shapes(&args.data.cache, pool).map_err(|e| e.to_string())?,
-        );
-    }
+    let shapes = data::load_run_shapes(&args.data.cache, &train_meshes, config.procedural.as_ref())
+        .map_err(|e| e.to_string())?;
     let batches: Vec<Batch> = (0..args.batches)
         .map(|i| {
             data::draw_batch(

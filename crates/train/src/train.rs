@@ -555,13 +555,8 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
     };
 
     let data_started = Instant::now();
-    let mut shapes =
-        data::load_training_shapes(&args.data.cache, &train_meshes).map_err(|e| e.to_string())?;
-    if let Some(pool) = &config.procedural {
-        shapes.extend(
-            data::load_procedural_shapes(&args.data.cache, pool).map_err(|e| e.to_string())?,
-        );
-    }
+    let shapes = data::load_run_shapes(&args.data.cache, &train_meshes, config.procedural.as_ref())
+        .map_err(|e| e.to_string())?;
     let shapes = Arc::new(shapes);
     eprintln!(
         "{} training shapes × {} resolutions loaded in {:.1} s ({}); validation on {}",
