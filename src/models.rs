@@ -4,8 +4,9 @@ use std::path::Path;
 
 use burn::prelude::*;
 use clap::ValueEnum;
-use hybridpf_engine::BackendKind;
+use hybridpf_engine::{BackendKind, ModelDenoiser};
 use hybridpf_model::HybridPf;
+use hybridpf_model::noise_head::NoiseEstimator;
 use hybridpf_model::weights::{self, ModelMeta};
 
 use crate::files::CliError;
@@ -73,4 +74,200 @@ pub fn load_on(
 /// The embedded description alone (no weights loaded).
 pub fn embedded_meta() -> ModelMeta {
     serde_json::from_str(DEFAULT_META).expect("the embedded model description is valid JSON")
+}
+
+/// The learned noise head, compiled into the binary: `alpha=auto` reads
+/// each patch's noise level with it (models/README.md, "The noise estimate").
+pub const NOISE_HEAD_RECORD: &[u8] = include_bytes!("../models/noise-head.bpk");
+pub const NOISE_HEAD_META: &str = include_str!("../models/noise-head.json");
+
+/// How `alpha=auto` reads each patch's noise level (`--noise-estimator`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum NoiseEstimatorChoice {
+    /// The embedded learned head, on the model's own E_L layers.
+    Learned,
+    /// The classical estimator: trimmed local-plane residuals.
+    Residual,
+}
+
+/// The embedded noise head on `device`.
+pub fn noise_head(device: &Device) -> Result<NoiseEstimator, CliError> {
+    NoiseEstimator::from_bytes(
+        NOISE_HEAD_RECORD,
+        NOISE_HEAD_META,
+        "embedded models/noise-head",
+        device,
+    )
+    .map_err(CliError::Pipeline)
+}
+
+/// `model` as a denoiser, reading noise levels as `choice` asks: `None`
+/// (the default) takes the embedded head where it reads this model's E_L
+/// layers and the residual estimator where not, with a note saying why;
+/// `Learned` insists on the head. Returns the denoiser, the estimator it
+/// uses and the note.
+pub fn denoiser(
+    model: HybridPf,
+    device: Device,
+    choice: Option<NoiseEstimatorChoice>,
+) -> Result<(ModelDenoiser, NoiseEstimatorChoice, Option<String>), CliError> {
+    let plain = ModelDenoiser::new(model, device);
+    if choice == Some(NoiseEstimatorChoice::Residual) {
+        return Ok((plain, NoiseEstimatorChoice::Residual, None));
+    }
+    let head = noise_head(&Device::flex())?;
+    let why_not = match head.check_front(&plain.model) {
+        Ok(()) => {
+            let learned = hybridpf_engine::LearnedLevels::new(&plain.model, head)
+                .map_err(CliError::Pipeline)?;
+            let mut denoiser = plain;
+            denoiser.noise_head = Some(std::sync::Arc::new(learned));
+            return Ok((denoiser, NoiseEstimatorChoice::Learned, None));
+        }
+        Err(why_not) => why_not,
+    };
+    if choice == Some(NoiseEstimatorChoice::Learned) {
+        return Err(CliError::Usage(format!(
+            "--noise-estimator learned: {why_not}"
+        )));
+    }
+    Ok((
+        plain,
+        NoiseEstimatorChoice::Residual,
+        Some(format!(
+            "note: alpha=auto reads noise with the residual estimator ({why_not})"
+        )),
+    ))
+}
+
+/// The noise levels `alpha=auto` plans `points` with, read by `choice`
+/// with the embedded model: each patch's seed point and level, and the
+/// whole cloud's (fractions of the bounding-sphere radius; patches of
+/// `patch_size` points at the default coverage).
+pub fn planned_levels(
+    points: &[[f64; 3]],
+    patch_size: usize,
+    choice: NoiseEstimatorChoice,
+) -> Result<(Vec<[f64; 3]>, Vec<f64>, f64), CliError> {
+    use hybridpf_engine::{PatchConfig, PatchDenoiser, PatchPlan, StepRule};
+    let device = Device::flex();
+    let (model, meta) = load(None, &device)?;
+    let (denoiser, _, _) = denoiser(model, device, Some(choice))?;
+    let config = PatchConfig {
+        patch_size,
+        coverage: hybridpf_engine::DEFAULT_COVERAGE,
+    };
+    let plan = PatchPlan::new(points, &config);
+    let rule = StepRule::Auto {
+        table: meta.schedule,
+        iterations: None,
+    };
+    let inputs: Vec<_> = (0..plan.patches.len())
+        .map(|p| plan.patch_input(points, p))
+        .collect();
+    let learned = hybridpf_engine::learned_levels(denoiser.levels().as_deref(), &rule, &inputs);
+    if choice == NoiseEstimatorChoice::Learned && learned.is_none() {
+        return Err(CliError::Usage(format!(
+            "the learned estimator cannot read patches of this cloud ({} points; it reads patches of {} points)",
+            points.len(),
+            denoiser
+                .noise_head
+                .as_ref()
+                .and_then(|l| l.meta().patch_points)
+                .map_or("more than 32".to_string(), |p| p.to_string())
+        )));
+    }
+    let planned = hybridpf_engine::plan_steps_with(points, &plan, &rule, learned.as_deref());
+    let seeds = plan
+        .patches
+        .iter()
+        .map(|p| points[p.seed as usize])
+        .collect();
+    Ok((seeds, planned.levels, planned.cloud_level.unwrap_or(0.0)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_embedded_head_reads_the_embedded_model() {
+        let device = Device::flex();
+        let (model, _) = load(None, &device).unwrap();
+        let (denoiser, used, note) = denoiser(model.clone(), device.clone(), None).unwrap();
+        assert_eq!(used, NoiseEstimatorChoice::Learned);
+        assert!(note.is_none());
+        assert!(denoiser.noise_head.is_some());
+        let (denoiser, used, _) =
+            denoiser_for(model, &device, Some(NoiseEstimatorChoice::Residual));
+        assert_eq!(used, NoiseEstimatorChoice::Residual);
+        assert!(denoiser.noise_head.is_none());
+    }
+
+    #[test]
+    fn another_front_falls_back_to_the_residual_estimator_or_is_refused() {
+        let device = Device::flex();
+        let (_, meta) = load(None, &device).unwrap();
+        // The embedded architecture with fresh weights: the head's widths
+        // fit, its fingerprint does not.
+        let fresh = meta.config.init(&device);
+        let (denoiser, used, note) = denoiser_for(fresh.clone(), &device, None);
+        assert_eq!(used, NoiseEstimatorChoice::Residual);
+        assert!(denoiser.noise_head.is_none());
+        assert!(note.unwrap().contains("other E_L weights"));
+        let refused = super::denoiser(fresh, device, Some(NoiseEstimatorChoice::Learned));
+        assert!(matches!(refused, Err(CliError::Usage(m)) if m.contains("other E_L weights")));
+    }
+
+    #[test]
+    fn both_estimators_read_a_noisy_plane() {
+        // A square of 3,000 points with Gaussian noise of σ = 0.5 % of its
+        // bounding radius on every coordinate: both read about that.
+        let mut state = 7u64;
+        let mut uniform = move || {
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let sigma = 0.005 * 2f64.sqrt();
+        let points: Vec<[f64; 3]> = (0..3000)
+            .map(|_| {
+                let mut gauss = || {
+                    let (u, v) = (uniform().max(1e-12), uniform());
+                    (-2.0 * u.ln()).sqrt() * (std::f64::consts::TAU * v).cos()
+                };
+                let (x, y) = (gauss(), gauss());
+                let z = gauss();
+                [
+                    uniform() * 2.0 - 1.0 + sigma * x,
+                    uniform() * 2.0 - 1.0 + sigma * y,
+                    sigma * z,
+                ]
+            })
+            .collect();
+        for choice in [
+            NoiseEstimatorChoice::Learned,
+            NoiseEstimatorChoice::Residual,
+        ] {
+            let (seeds, levels, cloud) = planned_levels(&points, 1000, choice).unwrap();
+            assert_eq!(seeds.len(), levels.len());
+            assert!(!levels.is_empty());
+            assert!((0.0025..0.01).contains(&cloud), "{choice:?}: {cloud}");
+        }
+        assert!(planned_levels(&points[..20], 1000, NoiseEstimatorChoice::Learned).is_err());
+        // Patches of another size than the head was fitted on (1000).
+        assert!(planned_levels(&points[..800], 1000, NoiseEstimatorChoice::Learned).is_err());
+        assert!(planned_levels(&points, 500, NoiseEstimatorChoice::Learned).is_err());
+        assert!(planned_levels(&points[..800], 1000, NoiseEstimatorChoice::Residual).is_ok());
+    }
+
+    fn denoiser_for(
+        model: HybridPf,
+        device: &Device,
+        choice: Option<NoiseEstimatorChoice>,
+    ) -> (ModelDenoiser, NoiseEstimatorChoice, Option<String>) {
+        super::denoiser(model, device.clone(), choice).unwrap()
+    }
 }

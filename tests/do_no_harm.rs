@@ -84,6 +84,19 @@ fn assert_better(case: &str, input: (f64, f64), output: (f64, f64)) {
     );
 }
 
+/// A clean cloud's output within the do-no-harm target: CD ≤ 0.2× and
+/// P2M ≤ 0.4× of what 1 % noise costs the shape (its 1 % input's).
+fn assert_unmoved(name: &str, output: (f64, f64), one_percent: (f64, f64)) {
+    assert!(
+        output.0 <= 0.2 * one_percent.0 && output.1 <= 0.4 * one_percent.1,
+        "{name}, clean: CD {:.3} / P2M {:.3} against 1 % noise's {:.3} / {:.3}",
+        output.0,
+        output.1,
+        one_percent.0,
+        one_percent.1
+    );
+}
+
 fn check_shape(name: &str, levels: &[f64]) {
     let dir = tempfile::tempdir().unwrap();
     let (one_percent, _) = filter_case(dir.path(), name, 0.01);
@@ -91,14 +104,7 @@ fn check_shape(name: &str, levels: &[f64]) {
         let (input, output) = filter_case(dir.path(), name, level);
         println!("{name} {level}: input {input:?} → output {output:?}");
         if level == 0.0 {
-            assert!(
-                output.0 <= 0.2 * one_percent.0 && output.1 <= 0.4 * one_percent.1,
-                "{name}, clean: CD {:.2} / P2M {:.2} against 1 % noise's {:.2} / {:.2}",
-                output.0,
-                output.1,
-                one_percent.0,
-                one_percent.1
-            );
+            assert_unmoved(name, output, one_percent);
         } else {
             assert_better(&format!("{name} at {level}"), input, output);
         }
@@ -123,9 +129,7 @@ fn thin_blades_are_not_harmed() {
 /// came back worse (oblong at 0.25 %: CD 0.38 → 0.57; dragknob 0.38 → 0.44;
 /// lion-head under uniform noise in a ball of 0.5 %, a 0.22 % cloud: 0.30 →
 /// 0.38) until quiet patches kept only part of their move (`quiet_gain` in
-/// models/default.json). Not yet here: blade, bones, pinion and spool at
-/// these levels, which the estimator reads up to 2× high and are still made
-/// worse (models/README.md, "Quiet patches keep part of their move").
+/// models/default.json).
 #[test]
 fn quiet_clouds_are_not_harmed() {
     let dir = tempfile::tempdir().unwrap();
@@ -139,5 +143,31 @@ fn quiet_clouds_are_not_harmed() {
         let (input, output) = filter_noise(dir.path(), name, kind, level);
         println!("{name} {kind} {level}: input {input:?} → output {output:?}");
         assert_better(&format!("{name}, {kind} {level}"), input, output);
+    }
+}
+
+/// Quiet and clean clouds of thin blades (blade), thin bones and fine
+/// detail (pinion's teeth, spool's grooves): the residual estimator read
+/// their geometry as noise, up to 2× high, and every one of these noisy
+/// clouds came back worse in CD or P2M (blade at Gaussian 0.25 %: CD 0.285
+/// → 0.371, P2M 0.078 → 0.176), and the bones' clean cloud moved (CD 0 →
+/// 0.12); the learned noise estimate (models/noise-head.*) reads the noise.
+#[test]
+fn quiet_thin_and_fine_clouds_are_not_harmed() {
+    let dir = tempfile::tempdir().unwrap();
+    for name in ["blade", "bones", "pinion", "spool"] {
+        for (kind, level) in [
+            ("gaussian", 0.0025),
+            ("uniform", 0.0025),
+            ("uniform", 0.005),
+        ] {
+            let (input, output) = filter_noise(dir.path(), name, kind, level);
+            println!("{name} {kind} {level}: input {input:?} → output {output:?}");
+            assert_better(&format!("{name}, {kind} {level}"), input, output);
+        }
+        let (one_percent, _) = filter_case(dir.path(), name, 0.01);
+        let (_, clean) = filter_case(dir.path(), name, 0.0);
+        println!("{name} clean: {clean:?} against 1 % noise's {one_percent:?}");
+        assert_unmoved(name, clean, one_percent);
     }
 }

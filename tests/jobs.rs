@@ -109,7 +109,9 @@ fn a_tiled_job_runs_to_its_result_and_every_state_answers() {
     let dir = tempfile::tempdir().unwrap();
     let s = start(dir.path(), &["--jobs-tile-points", "1500"]);
     rt().block_on(async {
-        let body = cloud(4000);
+        // Noise the estimate reads (the quasi-random offsets of `cloud`
+        // read as nearly clean, and a clean cloud does not move).
+        let body = noisy_cloud(4000, 0.01);
         let (status, headers, job) = post(
             &format!("{}/v1/jobs?emit=displacement", s.http),
             body.clone(),

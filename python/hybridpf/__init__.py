@@ -255,15 +255,24 @@ def write(
     _native.write_xyz(os.fspath(path), _to_native(array), dtype, format, encoding)
 
 
-def estimate_noise(points, *, per_patch: bool = False, patch_size: int = 1000):
+def estimate_noise(
+    points, *, per_patch: bool = False, patch_size: int = 1000, estimator: str = "learned"
+):
     """The estimated noise of a cloud: the per-axis standard deviation as a
     fraction of its bounding-sphere radius (what ``alpha="auto"`` reads).
+
+    ``estimator``: ``"learned"`` (the embedded noise head, which the filter
+    uses by default; the cloud's level is the median of its patches') or
+    ``"residual"`` (the classical estimator, which reads fine geometry such
+    as thin walls and blades as noise).
 
     With ``per_patch=True``: ``(seeds, levels)``, each patch's seed point
     (a (P, 3) float64 array) and its level, as the filter plans its patches.
     Raises ValueError for clouds too small to estimate.
     """
-    result = _native.estimate_noise(_to_native(_points(points)), per_patch, patch_size)
+    result = _native.estimate_noise(
+        _to_native(_points(points)), per_patch, patch_size, estimator
+    )
     if not per_patch:
         return result
     seeds, levels = result

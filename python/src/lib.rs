@@ -13,7 +13,7 @@ mod progress;
 
 use hybridpf::commands::filter::{FilterArgs, filter_cloud, run_with};
 use hybridpf::commands::render::{RenderArgs, picture};
-use hybridpf_engine::{PatchConfig, PatchPlan, StepRule, plan_steps};
+use hybridpf::models::NoiseEstimatorChoice;
 use hybridpf_pointcloud::outliers::OutlierAction;
 use hybridpf_pointcloud::{CloudFile, PointCloud};
 use pyo3::exceptions::PyValueError;
@@ -95,17 +95,26 @@ fn filter_file(
 
 /// The estimated noise level of `points` (the per-axis standard deviation
 /// as a fraction of the bounding-sphere radius), or with `per_patch` each
-/// patch's seed point and level, as `alpha=auto` plans the filter.
+/// patch's seed point and level, as `alpha=auto` plans the filter; read by
+/// `estimator` (`learned`: the embedded noise head, the filter's default;
+/// `residual`: the classical estimator).
 #[pyfunction]
-#[pyo3(signature = (xyz, per_patch=false, patch_size=1000))]
+#[pyo3(signature = (xyz, per_patch=false, patch_size=1000, estimator="learned"))]
 fn estimate_noise<'py>(
     py: Python<'py>,
     xyz: &[u8],
     per_patch: bool,
     patch_size: usize,
+    estimator: &str,
 ) -> PyResult<Bound<'py, PyAny>> {
+    let choice =
+        <NoiseEstimatorChoice as clap::ValueEnum>::from_str(estimator, false).map_err(|_| {
+            PyValueError::new_err(format!(
+                "estimator must be 'learned' or 'residual', not {estimator:?}"
+            ))
+        })?;
     let (_, finite) = arrays::finite_rows(&arrays::rows(xyz)?);
-    if !per_patch {
+    if !per_patch && choice == NoiseEstimatorChoice::Residual {
         let level = py.detach(|| hybridpf_pointcloud::noise_level::estimate_noise_level(&finite));
         return match level {
             Some(level) => Ok(level.into_pyobject(py)?.into_any()),
@@ -115,31 +124,18 @@ fn estimate_noise<'py>(
             ))),
         };
     }
-    if patch_size == 0 || finite.len() < patch_size {
+    if patch_size == 0 || (per_patch && finite.len() < patch_size) {
         return Err(PyValueError::new_err(format!(
             "per_patch needs at least patch_size ({patch_size}) finite points, and patch_size > 0; the cloud has {}",
             finite.len()
         )));
     }
-    let meta = hybridpf::models::embedded_meta();
-    let (seeds, levels) = py.detach(|| {
-        let config = PatchConfig {
-            patch_size,
-            coverage: hybridpf_engine::DEFAULT_COVERAGE,
-        };
-        let plan = PatchPlan::new(&finite, &config);
-        let rule = StepRule::Auto {
-            table: meta.schedule.clone(),
-            iterations: None,
-        };
-        let planned = plan_steps(&finite, &plan, &rule);
-        let seeds: Vec<[f64; 3]> = plan
-            .patches
-            .iter()
-            .map(|p| finite[p.seed as usize])
-            .collect();
-        (seeds, planned.levels)
-    });
+    let (seeds, levels, cloud) = py
+        .detach(|| hybridpf::models::planned_levels(&finite, patch_size, choice))
+        .map_err(to_py)?;
+    if !per_patch {
+        return Ok(cloud.into_pyobject(py)?.into_any());
+    }
     let seeds = arrays::to_bytes(py, &seeds);
     let levels = arrays::f64s_to_bytes(py, &levels);
     Ok((seeds, levels).into_pyobject(py)?.into_any())

@@ -373,14 +373,24 @@ def test_las_filtered_in_place_matches_filter_file(tmp_path):
 # --- noise and pictures ----------------------------------------------------
 
 def test_estimate_noise():
-    for level in [0.005, 0.02]:
-        est = hybridpf.estimate_noise(sphere(8000, noise=level, dtype=np.float64))
-        assert 0.6 * level < est < 1.5 * level, (level, est)
-    seeds, levels = hybridpf.estimate_noise(sphere(8000, noise=0.01), per_patch=True)
-    assert seeds.shape == (len(levels), 3) and len(levels) > 1
-    assert np.all(levels > 0)
+    rng = np.random.default_rng(3)
+    for estimator in ["learned", "residual"]:
+        for level in [0.005, 0.02]:
+            # Gaussian noise of σ = level on every coordinate (the level's meaning).
+            noisy = sphere(8000, noise=0.0, dtype=np.float64) + level * rng.normal(size=(8000, 3))
+            est = hybridpf.estimate_noise(noisy, estimator=estimator)
+            assert 0.6 * level < est < 1.5 * level, (estimator, level, est)
+        seeds, levels = hybridpf.estimate_noise(
+            sphere(8000, noise=0.01), per_patch=True, estimator=estimator
+        )
+        assert seeds.shape == (len(levels), 3) and len(levels) > 1
+        assert np.all(levels > 0)
+        with pytest.raises(ValueError):
+            hybridpf.estimate_noise(np.zeros((5, 3)), estimator=estimator)
+    # A clean cloud reads as clean to the learned estimator.
+    assert hybridpf.estimate_noise(sphere(8000, noise=0.0)) < 0.001
     with pytest.raises(ValueError):
-        hybridpf.estimate_noise(np.zeros((5, 3)))
+        hybridpf.estimate_noise(sphere(100, noise=0.01), estimator="guess")
 
 
 def test_render_is_a_png(tmp_path):

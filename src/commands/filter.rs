@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 use hybridpf_engine::{
-    DenoiseError, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, PlannedSteps, StepRule,
+    DenoiseError, Identity, PatchConfig, PatchDenoiser, PatchLevels, PlannedSteps, StepRule,
     TileConfig, filter_positions_tiled,
 };
 use hybridpf_model::{PatchStep, StepSchedule};
@@ -16,7 +16,7 @@ use hybridpf_pointcloud::{CloudFile, Encoding, Format as CloudFormat};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::files::{CliError, parse_format, read_cloud, write_cloud};
-use crate::models::Backend;
+use crate::models::{Backend, NoiseEstimatorChoice};
 
 #[derive(Args)]
 pub struct FilterArgs {
@@ -41,6 +41,12 @@ pub struct FilterArgs {
     /// Model record to use instead of the embedded default.
     #[arg(long, env = "HYBRIDPF_MODEL")]
     pub model: Option<PathBuf>,
+    /// How `alpha=auto` reads each patch's noise level: `learned` (the
+    /// embedded noise head) or `residual` (the classical estimator).
+    /// Default: learned where the head reads the model's E_L layers (the
+    /// embedded model's), else residual, with a note.
+    #[arg(long, env = "HYBRIDPF_NOISE_ESTIMATOR", value_enum)]
+    pub noise_estimator: Option<NoiseEstimatorChoice>,
     /// Compute backend.
     #[arg(long, env = "HYBRIDPF_BACKEND", value_enum, default_value_t = Backend::Cpu)]
     pub backend: Backend,
@@ -241,6 +247,10 @@ impl PatchDenoiser for Stoppable<'_> {
         }
         self.inner.denoise(patches, iterations, steps)
     }
+
+    fn levels(&self) -> Option<std::sync::Arc<dyn PatchLevels>> {
+        self.inner.levels()
+    }
 }
 
 /// Runs `work` with a denoiser and a progress callback that report to
@@ -438,7 +448,11 @@ impl FilterArgs {
                 iterations: self.iterations,
             },
         };
-        Ok((Box::new(ModelDenoiser::new(model, device)), rule))
+        let (denoiser, _, note) = crate::models::denoiser(model, device, self.noise_estimator)?;
+        if let Some(note) = note {
+            progress.note(note);
+        }
+        Ok((Box::new(denoiser), rule))
     }
 }
 

@@ -33,6 +33,21 @@ fn describe(meta: &ModelMeta) -> serde_json::Value {
     })
 }
 
+/// Which estimator `alpha=auto` takes with this model by default, and the
+/// fingerprint of the E_L layers a noise head reads; null where the weights
+/// cannot be read.
+fn noise_estimator(model: Option<&std::path::Path>) -> serde_json::Value {
+    let device = burn::prelude::Device::flex();
+    let Ok((model, _)) = crate::models::load(model, &device) else {
+        return serde_json::Value::Null;
+    };
+    let front = hybridpf_model::noise_head::front_fingerprint(&model);
+    match crate::models::denoiser(model, device, None) {
+        Ok((_, used, note)) => serde_json::json!({ "default": used, "front": front, "note": note }),
+        Err(_) => serde_json::Value::Null,
+    }
+}
+
 pub fn run(args: InfoArgs) -> Result<(), CliError> {
     let meta = match &args.model {
         Some(path) => {
@@ -52,6 +67,7 @@ pub fn run(args: InfoArgs) -> Result<(), CliError> {
             .as_ref()
             .map_or("embedded".to_string(), |p| p.display().to_string())
     );
+    info["noise_estimator"] = noise_estimator(args.model.as_deref());
     info["backend"] = serde_json::json!(args.backend.as_str());
     info["backends_in_build"] = serde_json::json!(Backend::in_build());
     info["presets"] = HybridPfConfig::PRESETS
@@ -86,6 +102,17 @@ pub fn run(args: InfoArgs) -> Result<(), CliError> {
         println!("placeholder   {}", meta.placeholder);
         println!("provenance    {}", meta.provenance);
         println!("backend       {}", args.backend.as_str());
+        println!(
+            "noise levels  {}",
+            match &info["noise_estimator"] {
+                serde_json::Value::Object(o) => format!(
+                    "{} (E_L front {})",
+                    o["default"].as_str().unwrap_or_default(),
+                    o["front"].as_str().unwrap_or_default()
+                ),
+                _ => "unknown (the weights could not be read)".into(),
+            }
+        );
         for name in HybridPfConfig::PRESETS {
             let c = HybridPfConfig::preset(name)
                 .expect("listed preset")

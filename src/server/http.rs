@@ -190,6 +190,7 @@ async fn info_handler(State(state): State<Arc<AppState>>) -> Response {
         "jobs": state.jobs.get().map(|j| j.describe()),
         "iterations": state.meta.default_iterations(),
         "alpha_auto_schedule": state.meta.schedule,
+        "noise_estimator": if state.engine.learned_levels() { "learned" } else { "residual" },
     }))
     .into_response()
 }

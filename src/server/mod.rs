@@ -19,7 +19,7 @@ use std::time::Duration;
 
 use clap::Args;
 use hybridpf_engine::metrics::EngineMetrics;
-use hybridpf_engine::{Engine, ModelDenoiser, PatchConfig, QueueConfig, StepRule};
+use hybridpf_engine::{Engine, PatchConfig, QueueConfig, StepRule};
 use hybridpf_model::StepSchedule;
 use tokio::net::TcpListener;
 use tracing::info;
@@ -43,6 +43,11 @@ pub struct ServeArgs {
     /// Model record (`.bpk` with its `.json` beside it) instead of the embedded default.
     #[arg(long, env = "HYBRIDPF_MODEL")]
     pub model: Option<PathBuf>,
+    /// How `alpha=auto` reads each patch's noise level: `learned` (the
+    /// embedded noise head) or `residual` (the classical estimator).
+    /// Default: learned where the head reads the model's E_L layers, else residual.
+    #[arg(long, env = "HYBRIDPF_NOISE_ESTIMATOR", value_enum)]
+    pub noise_estimator: Option<crate::models::NoiseEstimatorChoice>,
     /// Most patches in one executor batch.
     #[arg(long, env = "HYBRIDPF_MAX_BATCH_PATCHES", default_value_t = 16)]
     pub max_batch_patches: usize,
@@ -188,7 +193,13 @@ async fn serve(args: ServeArgs) -> Result<(), CliError> {
             coverage: args.coverage,
         },
     };
-    let engine = Engine::start(Box::new(ModelDenoiser::new(model, device)), queue, metrics);
+    let (denoiser, noise_estimator, note) =
+        crate::models::denoiser(model, device, args.noise_estimator)?;
+    if let Some(note) = note {
+        tracing::warn!("{note}");
+    }
+    info!(?noise_estimator, "alpha=auto noise levels");
+    let engine = Engine::start(Box::new(denoiser), queue, metrics);
     let limits = Limits {
         max_body_bytes: args.max_body_bytes,
         max_points: args.max_points,

@@ -9,7 +9,7 @@
 
 use hybridpf_model::PatchStep;
 
-use crate::pipeline::{DenoiseError, PatchDenoiser};
+use crate::pipeline::{DenoiseError, PatchDenoiser, PatchLevels};
 
 /// A proper rotation that maps axis `i` to `sign[i] · axis[perm[i]]`.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -86,9 +86,9 @@ impl<D: PatchDenoiser> RotationEnsemble<D> {
 }
 
 impl<D: PatchDenoiser> PatchDenoiser for RotationEnsemble<D> {
-    /// The levels of the patches as given (a level does not depend on the orientation).
-    fn patch_levels(&mut self, patches: &[Vec<[f32; 3]>]) -> Option<Vec<f64>> {
-        self.inner.patch_levels(patches)
+    /// The inner denoiser's: a patch's level does not depend on its orientation.
+    fn levels(&self) -> Option<std::sync::Arc<dyn PatchLevels>> {
+        self.inner.levels()
     }
 
     fn denoise(
@@ -170,6 +170,10 @@ mod tests {
     struct Push;
 
     impl PatchDenoiser for Push {
+        fn levels(&self) -> Option<std::sync::Arc<dyn PatchLevels>> {
+            None
+        }
+
         fn denoise(
             &mut self,
             patches: &[Vec<[f32; 3]>],

@@ -1,11 +1,13 @@
 //! Runs patches through the HybridPF network on a burn device: the CPU
 //! (burn's pure-Rust `flex` backend) or, with the `wgpu` feature, a GPU.
 
+use std::sync::Arc;
+
 use burn::prelude::*;
 use hybridpf_model::noise_head::NoiseEstimator;
 use hybridpf_model::{HybridPf, PatchStep, denoise_patches};
 
-use crate::pipeline::{DenoiseError, PatchDenoiser};
+use crate::pipeline::{DenoiseError, PatchDenoiser, PatchLevels};
 
 /// Which device an executor runs on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -46,8 +48,8 @@ pub struct ModelDenoiser {
     pub model: HybridPf,
     pub device: Device,
     /// A learned noise level per patch for `alpha=auto`
-    /// ([`PatchDenoiser::patch_levels`]); `None`: the residual estimator's.
-    pub noise_head: Option<NoiseEstimator>,
+    /// ([`PatchDenoiser::levels`]); `None`: the residual estimator's.
+    pub noise_head: Option<Arc<LearnedLevels>>,
 }
 
 impl ModelDenoiser {
@@ -59,10 +61,13 @@ impl ModelDenoiser {
         }
     }
 
-    /// Reads each patch's noise level with `head` instead of the residual estimator.
-    pub fn with_noise_head(mut self, head: NoiseEstimator) -> Self {
-        self.noise_head = Some(head);
-        self
+    /// Reads each patch's noise level with `head` instead of the residual
+    /// estimator; an error where `head` does not read this model's E_L
+    /// ([`NoiseEstimator::check_front`]).
+    pub fn with_noise_head(mut self, head: NoiseEstimator) -> Result<Self, DenoiseError> {
+        let levels = LearnedLevels::new(&self.model, head).map_err(DenoiseError::Backend)?;
+        self.noise_head = Some(Arc::new(levels));
+        Ok(self)
     }
 
     /// The network on one batch of equally sized patches, as flat xyz values.
@@ -102,11 +107,47 @@ pub fn values_to_patches(values: &[f32], n: usize) -> Vec<Vec<[f32; 3]>> {
         .collect()
 }
 
+/// A learned noise estimator with the E_L layers it reads, on the CPU
+/// whatever device the network runs on: a few small layers per patch,
+/// computed where the request is planned.
+#[derive(Debug)]
+pub struct LearnedLevels {
+    front: HybridPf,
+    estimator: NoiseEstimator,
+    device: Device,
+}
+
+impl LearnedLevels {
+    /// `estimator` reading `model`'s E_L layers, or why it cannot.
+    pub fn new(model: &HybridPf, estimator: NoiseEstimator) -> Result<Self, String> {
+        estimator.check_front(model)?;
+        let device = Device::flex();
+        Ok(Self {
+            front: model.clone().to_device(&device),
+            estimator: NoiseEstimator {
+                head: estimator.head.to_device(&device),
+                meta: estimator.meta,
+            },
+            device,
+        })
+    }
+
+    /// The head's description.
+    pub fn meta(&self) -> &hybridpf_model::noise_head::NoiseHeadMeta {
+        &self.estimator.meta
+    }
+}
+
+impl PatchLevels for LearnedLevels {
+    fn patch_levels(&self, patches: &[Vec<[f32; 3]>]) -> Option<Vec<f64>> {
+        self.estimator
+            .patch_levels(&self.front, patches, &self.device)
+    }
+}
+
 impl PatchDenoiser for ModelDenoiser {
-    fn patch_levels(&mut self, patches: &[Vec<[f32; 3]>]) -> Option<Vec<f64>> {
-        self.noise_head
-            .as_ref()?
-            .patch_levels(&self.model, patches, &self.device)
+    fn levels(&self) -> Option<Arc<dyn PatchLevels>> {
+        self.noise_head.clone().map(|l| l as Arc<dyn PatchLevels>)
     }
 
     fn denoise(

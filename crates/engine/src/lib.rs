@@ -14,11 +14,11 @@ pub mod scene;
 pub mod tiles;
 
 pub use ensemble::RotationEnsemble;
-pub use executor::{BackendKind, ModelDenoiser};
+pub use executor::{BackendKind, LearnedLevels, ModelDenoiser};
 pub use patching::{DEFAULT_COVERAGE, PatchConfig, PatchPlan};
 pub use pipeline::{
-    DenoiseError, Identity, PatchDenoiser, PlannedSteps, StepRule, filter_positions, plan_steps,
-    plan_steps_with,
+    DenoiseError, Identity, PatchDenoiser, PatchLevels, PlannedSteps, StepRule, filter_positions,
+    learned_levels, plan_steps, plan_steps_with,
 };
 pub use queue::{Engine, EngineError, QueueConfig, Timings};
 pub use tiles::{TileConfig, filter_positions_tiled};

@@ -1,5 +1,7 @@
 //! The filter pipeline on positions: patch → denoise each patch → stitch.
 
+use std::sync::Arc;
+
 use hybridpf_model::{PatchStep, ScheduleTable, StepSchedule, schedule_for};
 use hybridpf_pointcloud::noise_level::NoiseField;
 use thiserror::Error;
@@ -25,12 +27,34 @@ pub trait PatchDenoiser {
         steps: &[PatchStep],
     ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError>;
 
-    /// Each patch's noise level (fraction of the unit sphere's radius) as
-    /// a learned estimator reads it from the patch, where the denoiser has
-    /// one; `None`: `alpha=auto` takes the residual estimator's
-    /// ([`NoiseField`]).
-    fn patch_levels(&mut self, _patches: &[Vec<[f32; 3]>]) -> Option<Vec<f64>> {
-        None
+    /// The learned estimator of the patches' noise levels that goes with
+    /// this denoiser, where it has one; `None`: `alpha=auto` takes the
+    /// residual estimator's ([`NoiseField`]). No default: a wrapper that
+    /// forgot to pass its inner denoiser's on would plan with the wrong
+    /// estimator without a sign.
+    fn levels(&self) -> Option<Arc<dyn PatchLevels>>;
+}
+
+/// Reads each patch's noise level (fraction of the unit sphere's radius:
+/// the patch frame) from its points, for `alpha=auto`. Shared: the
+/// service's planners call it from their own threads, beside the executor.
+pub trait PatchLevels: Send + Sync {
+    /// One level per patch (equally sized patches), or `None` where it
+    /// cannot read these patches (too few points, say): then `alpha=auto`
+    /// takes the residual estimator's.
+    fn patch_levels(&self, patches: &[Vec<[f32; 3]>]) -> Option<Vec<f64>>;
+}
+
+/// The levels `alpha=auto` plans `inputs` (a plan's patches) with, where
+/// `levels` is a learned estimator and `rule` is `alpha=auto`.
+pub fn learned_levels(
+    levels: Option<&dyn PatchLevels>,
+    rule: &StepRule,
+    inputs: &[Vec<[f32; 3]>],
+) -> Option<Vec<f64>> {
+    match rule {
+        StepRule::Auto { .. } => levels?.patch_levels(inputs),
+        _ => None,
     }
 }
 
@@ -38,6 +62,10 @@ pub trait PatchDenoiser {
 pub struct Identity;
 
 impl PatchDenoiser for Identity {
+    fn levels(&self) -> Option<Arc<dyn PatchLevels>> {
+        None
+    }
+
     fn denoise(
         &mut self,
         patches: &[Vec<[f32; 3]>],
@@ -134,6 +162,12 @@ impl PlannedSteps {
     }
 }
 
+/// A learned patch level is used up to this multiple of the residual
+/// estimator's: 1.25, the band within which the learned estimate is held
+/// to the truth on the validation shapes, so that where both estimators
+/// are right the learned one stands.
+pub const LEARNED_CEILING: f64 = 1.25;
+
 /// Each patch's steps under `rule`. The CLI, the service and the trainer's
 /// validation all step patches through here.
 pub fn plan_steps(points: &[[f64; 3]], plan: &PatchPlan, rule: &StepRule) -> PlannedSteps {
@@ -169,14 +203,31 @@ pub fn plan_steps_with(
             }
         }
         StepRule::Auto { table, iterations } => {
-            let (estimated, cloud_level, levels) = match learned {
-                Some(levels) => {
-                    let mut sorted = levels.to_vec();
+            let field = NoiseField::estimate(points);
+            let (estimated, cloud_level, levels) = match (learned, &field) {
+                (Some(learned), Some(field)) => {
+                    // The learned level, capped at LEARNED_CEILING × the
+                    // residual one: the head reads fine geometry right
+                    // where the residual estimator reads it as noise (so
+                    // its level is the lower), but it has no guarantee on
+                    // patches unlike its training ones (small clouds,
+                    // LiDAR rings, aerial scans), where it read 1–5 % on
+                    // clouds the residual estimator reads at 0.1–1 %.
+                    let levels: Vec<f64> = learned
+                        .iter()
+                        .zip(&plan.patches)
+                        .map(|(&level, p)| {
+                            let residual = field.level_of(p.members.iter().map(|&m| m as usize));
+                            level.min(LEARNED_CEILING * residual)
+                        })
+                        .collect();
+                    let mut sorted = levels.clone();
                     sorted.sort_by(f64::total_cmp);
-                    (true, sorted[sorted.len() / 2], levels.to_vec())
+                    (true, sorted[sorted.len() / 2], levels)
                 }
-                None => {
-                    let field = NoiseField::estimate(points);
+                // Too few points for the residual estimator: none is
+                // trusted, learned or not.
+                (_, field) => {
                     let cloud_level = field.as_ref().map_or(0.0, |f| f.cloud_level());
                     let levels: Vec<f64> = plan
                         .patches
@@ -276,10 +327,7 @@ pub fn filter_core(
     let plan = PatchPlan::with_core(points, config, core);
     let total = plan.patches.len();
     let inputs: Vec<Vec<[f32; 3]>> = (0..total).map(|p| plan.patch_input(points, p)).collect();
-    let learned = match rule {
-        StepRule::Auto { .. } => denoiser.patch_levels(&inputs),
-        _ => None,
-    };
+    let learned = learned_levels(denoiser.levels().as_deref(), rule, &inputs);
     let planned = plan_steps_with(points, &plan, rule, learned.as_deref());
     let mut outputs = Vec::with_capacity(total);
     let batch = batch.max(1);
@@ -304,6 +352,10 @@ mod tests {
     struct Shrink(f32);
 
     impl PatchDenoiser for Shrink {
+        fn levels(&self) -> Option<Arc<dyn PatchLevels>> {
+            None
+        }
+
         fn denoise(
             &mut self,
             patches: &[Vec<[f32; 3]>],
@@ -428,17 +480,32 @@ mod tests {
                 .all(|s| s.max_displacement.is_infinite())
         );
 
-        // Learned levels replace the residual estimator's, patch for patch;
-        // the cloud takes their median, and a list of the wrong length is ignored.
+        // Learned levels replace the residual estimator's, patch for patch,
+        // up to LEARNED_CEILING × it; the cloud takes their median, and a
+        // list of the wrong length is ignored.
+        let residual = plan_steps(&pts, &plan, &rule).levels;
         let learned: Vec<f64> = (0..plan.patches.len())
-            .map(|p| 0.001 * (1 + p % 5) as f64)
+            .map(|p| {
+                if p % 3 == 0 {
+                    0.5
+                } else {
+                    0.001 * (1 + p % 5) as f64
+                }
+            })
             .collect();
         let planned = plan_steps_with(&pts, &plan, &rule, Some(&learned));
-        assert_eq!(planned.levels, learned);
-        let mut sorted = learned.clone();
+        let want: Vec<f64> = learned
+            .iter()
+            .zip(&residual)
+            .map(|(l, r)| l.min(LEARNED_CEILING * r))
+            .collect();
+        assert_eq!(planned.levels, want);
+        assert!(want.iter().zip(&learned).any(|(w, l)| w == l));
+        assert!(want.iter().zip(&learned).any(|(w, l)| w < l));
+        let mut sorted = want.clone();
         sorted.sort_by(f64::total_cmp);
         assert_eq!(planned.cloud_level, Some(sorted[sorted.len() / 2]));
-        for (step, level) in planned.steps.iter().zip(&learned) {
+        for (step, level) in planned.steps.iter().zip(&want) {
             assert!((step.max_displacement as f64 - bound * level).abs() < 1e-6);
         }
         assert_eq!(
@@ -449,10 +516,18 @@ mod tests {
 
     #[test]
     fn alpha_auto_asks_the_denoiser_for_learned_levels() {
-        // A denoiser that reads every patch at 1 % and moves nothing: the
-        // plan takes its levels; a fixed rule never asks.
-        struct Reads(usize);
-        impl PatchDenoiser for Reads {
+        // A denoiser whose estimator reads every patch at 1 % and that moves
+        // nothing: the plan takes its levels; a fixed rule never asks.
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        struct Reads(AtomicUsize);
+        impl PatchLevels for Reads {
+            fn patch_levels(&self, patches: &[Vec<[f32; 3]>]) -> Option<Vec<f64>> {
+                self.0.fetch_add(1, Ordering::Relaxed);
+                Some(vec![0.01; patches.len()])
+            }
+        }
+        struct Still(Arc<Reads>);
+        impl PatchDenoiser for Still {
             fn denoise(
                 &mut self,
                 patches: &[Vec<[f32; 3]>],
@@ -461,13 +536,21 @@ mod tests {
             ) -> Result<Vec<Vec<[f32; 3]>>, DenoiseError> {
                 Ok(patches.to_vec())
             }
-            fn patch_levels(&mut self, patches: &[Vec<[f32; 3]>]) -> Option<Vec<f64>> {
-                self.0 += 1;
-                Some(vec![0.01; patches.len()])
+            fn levels(&self) -> Option<Arc<dyn PatchLevels>> {
+                Some(self.0.clone())
             }
         }
+        // A grid with noise across it the residual estimator reads well
+        // above 1 %, so the learned 1 % is under its ceiling.
+        let mut state = 99u64;
         let pts: Vec<[f64; 3]> = (0..3000)
-            .map(|i| [(i % 60) as f64 / 30.0, (i / 60) as f64 / 30.0, 0.0])
+            .map(|i| {
+                state = state
+                    .wrapping_mul(6364136223846793005)
+                    .wrapping_add(1442695040888963407);
+                let z = ((state >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 0.2;
+                [(i % 60) as f64 / 30.0, (i / 60) as f64 / 30.0, z]
+            })
             .collect();
         let config = PatchConfig {
             patch_size: 200,
@@ -477,29 +560,36 @@ mod tests {
             table: None,
             iterations: None,
         };
-        let mut reads = Reads(0);
+        let residual = plan_steps(&pts, &PatchPlan::new(&pts, &config), &auto);
+        assert!(residual.levels.iter().all(|&l| LEARNED_CEILING * l > 0.01));
+        let reads = Arc::new(Reads(AtomicUsize::new(0)));
+        let mut still = Still(reads.clone());
         let (out, planned) =
-            filter_positions(&pts, &config, &mut reads, &auto, 8, &mut |_, _| {}).unwrap();
+            filter_positions(&pts, &config, &mut still, &auto, 8, &mut |_, _| {}).unwrap();
         assert_eq!(out, pts);
-        assert_eq!(reads.0, 1);
+        assert_eq!(reads.0.load(Ordering::Relaxed), 1);
         assert_eq!(planned.cloud_level, Some(0.01));
         assert!(planned.levels.iter().all(|&l| l == 0.01));
         filter_positions(
             &pts,
             &config,
-            &mut reads,
+            &mut still,
             &StepRule::Fixed(StepSchedule::default()),
             8,
             &mut |_, _| {},
         )
         .unwrap();
-        assert_eq!(reads.0, 1);
+        assert_eq!(reads.0.load(Ordering::Relaxed), 1);
     }
 
     #[test]
     fn a_short_batch_is_an_error() {
         struct Lossy;
         impl PatchDenoiser for Lossy {
+            fn levels(&self) -> Option<Arc<dyn PatchLevels>> {
+                None
+            }
+
             fn denoise(
                 &mut self,
                 patches: &[Vec<[f32; 3]>],

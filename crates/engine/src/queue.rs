@@ -16,7 +16,7 @@ use tokio::sync::{OwnedSemaphorePermit, Semaphore, mpsc, oneshot};
 use crate::admission::{WorkLedger, estimated_patches};
 use crate::metrics::EngineMetrics;
 use crate::patching::{PatchConfig, PatchPlan};
-use crate::pipeline::{PatchDenoiser, StepRule, plan_steps};
+use crate::pipeline::{PatchDenoiser, PatchLevels, StepRule, learned_levels, plan_steps_with};
 
 #[derive(Clone, Copy, Debug)]
 pub struct QueueConfig {
@@ -150,6 +150,8 @@ pub struct Engine {
     config: QueueConfig,
     pub metrics: Arc<EngineMetrics>,
     ledger: Arc<WorkLedger>,
+    /// The denoiser's learned noise estimator, run by the planners.
+    levels: Option<Arc<dyn PatchLevels>>,
 }
 
 impl Engine {
@@ -159,6 +161,7 @@ impl Engine {
         config: QueueConfig,
         metrics: Arc<EngineMetrics>,
     ) -> Self {
+        let levels = denoiser.levels();
         let (tx, rx) = mpsc::unbounded_channel();
         tokio::spawn(queue_task(rx, config, metrics.clone()));
         let executor_tx = tx.clone();
@@ -175,7 +178,14 @@ impl Engine {
             config,
             metrics,
             ledger,
+            levels,
         }
+    }
+
+    /// Whether `alpha=auto` reads the patches' levels with a learned
+    /// estimator (else the residual estimator).
+    pub fn learned_levels(&self) -> bool {
+        self.levels.is_some()
     }
 
     pub fn config(&self) -> &QueueConfig {
@@ -265,12 +275,14 @@ impl Engine {
         let mut permit = self.admit_estimate(core)?;
         let patch_config = self.config.patch;
         let plan_points = points.clone();
+        let levels = self.levels.clone();
         let (plan, inputs, planned) = tokio::task::spawn_blocking(move || {
             let plan = PatchPlan::with_core(&plan_points, &patch_config, core);
-            let planned = plan_steps(&plan_points, &plan, &rule);
             let inputs: Vec<_> = (0..plan.patches.len())
                 .map(|p| plan.patch_input(&plan_points, p))
                 .collect();
+            let learned = learned_levels(levels.as_deref(), &rule, &inputs);
+            let planned = plan_steps_with(&plan_points, &plan, &rule, learned.as_deref());
             (plan, inputs, planned)
         })
         .await

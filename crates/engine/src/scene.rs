@@ -400,6 +400,10 @@ mod tests {
     struct Contract;
 
     impl PatchDenoiser for Contract {
+        fn levels(&self) -> Option<std::sync::Arc<dyn crate::pipeline::PatchLevels>> {
+            None
+        }
+
         fn denoise(
             &mut self,
             patches: &[Vec<[f32; 3]>],

@@ -19,6 +19,10 @@ struct Recorder {
 }
 
 impl PatchDenoiser for Recorder {
+    fn levels(&self) -> Option<std::sync::Arc<dyn hybridpf_engine::PatchLevels>> {
+        None
+    }
+
     fn denoise(
         &mut self,
         patches: &[Vec<[f32; 3]>],

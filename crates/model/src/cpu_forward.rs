@@ -75,18 +75,26 @@ pub struct LongFrontRows {
 
 /// [`HybridPf::long_front`] with the CPU kernels (`x` [B, N, 3] on host rows).
 pub fn long_front_rows(model: &HybridPf, x: &Rows) -> LongFrontRows {
+    let mut front = long_first_layers(model, x);
+    front.graph3 = knn_rows(&front.h2, model.long_encoder.k3);
+    front
+}
+
+/// [`long_front_rows`] without the third layer's graph (empty): E_L's first
+/// two layers and their graphs, all a learned noise level reads. The third
+/// graph, a kNN search among 64-channel features, is a third of the cost.
+pub fn long_first_layers(model: &HybridPf, x: &Rows) -> LongFrontRows {
     let encoder = &model.long_encoder;
     let graph1 = knn_rows(x, model.k);
     let h1 = edge_conv_rows(&encoder.conv1.weights(), x, &graph1);
     let graph2 = knn_rows(&h1, encoder.k);
     let h2 = edge_conv_rows(&encoder.conv2.weights(), &h1, &graph2);
-    let graph3 = knn_rows(&h2, encoder.k3);
     LongFrontRows {
         graph1,
         h1,
         graph2,
         h2,
-        graph3,
+        graph3: Vec::new(),
     }
 }
 

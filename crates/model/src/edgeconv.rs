@@ -122,6 +122,24 @@ impl EdgeConv {
         .reshape([b, n, c])
     }
 
+    /// Output channels.
+    pub fn c_out(&self) -> usize {
+        self.node.weight.val().dims()[1]
+    }
+
+    /// Every Linear of the layer, in a fixed order (edge in, the factor if
+    /// any, edge out, self branch).
+    pub fn linears(&self) -> impl Iterator<Item = &Linear> {
+        [
+            Some(&self.edge_in),
+            self.edge_down.as_ref(),
+            Some(&self.edge_out),
+            Some(&self.node),
+        ]
+        .into_iter()
+        .flatten()
+    }
+
     /// The weights as the CPU kernel reads them.
     pub fn weights(&self) -> crate::cpu::EdgeWeights<'_> {
         crate::cpu::EdgeWeights {

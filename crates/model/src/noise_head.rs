@@ -28,9 +28,10 @@ use burn::prelude::*;
 use burn::store::ModuleRecord;
 use burn::tensor::Bytes;
 use burn::tensor::activation::relu;
+use rayon::prelude::*;
 
 use crate::cpu::Rows;
-use crate::cpu_forward::{LongFrontRows, long_front_rows};
+use crate::cpu_forward::{LongFrontRows, long_first_layers};
 use crate::network::HybridPf;
 
 /// Patches read together by [`NoiseEstimator::patch_levels`].
@@ -47,25 +48,31 @@ pub fn feature_count(c1: usize, c2: usize) -> usize {
 }
 
 /// One row of features per patch of `x` ([B, N, 3]), from E_L's first two
-/// layers on it (`front`, [`crate::cpu_forward::long_front_rows`]).
+/// layers on it (`front`, [`crate::cpu_forward::long_first_layers`]).
 /// Needs more than 32 points per patch (the first graph's k).
 pub fn patch_features(x: &Rows, front: &LongFrontRows) -> Vec<f32> {
     let (b, n) = (x.b, x.n);
     let k = front.graph1.len() / (b * n);
-    let mut out = Vec::with_capacity(b * feature_count(front.h1.c, front.h2.c));
-    for p in 0..b {
-        for h in [&front.h1, &front.h2] {
-            let rows = &h.values[p * n * h.c..(p + 1) * n * h.c];
-            let (mean, std) = channel_moments(rows, h.c);
-            out.extend(mean);
-            out.extend(std);
-        }
-        let points = &x.values[p * n * 3..(p + 1) * n * 3];
-        out.push(rms_radius(points).max(1e-12).ln() as f32);
-        let graph = &front.graph1[p * n * k..(p + 1) * n * k];
-        out.extend(thickness_quantiles(points, graph, k));
-    }
-    out
+    // Patch by patch in parallel: the thickness statistics (three
+    // covariances per point) are most of a level's cost.
+    let rows: Vec<Vec<f32>> = (0..b)
+        .into_par_iter()
+        .map(|p| {
+            let mut out = Vec::with_capacity(feature_count(front.h1.c, front.h2.c));
+            for h in [&front.h1, &front.h2] {
+                let rows = &h.values[p * n * h.c..(p + 1) * n * h.c];
+                let (mean, std) = channel_moments(rows, h.c);
+                out.extend(mean);
+                out.extend(std);
+            }
+            let points = &x.values[p * n * 3..(p + 1) * n * 3];
+            out.push(rms_radius(points).max(1e-12).ln() as f32);
+            let graph = &front.graph1[p * n * k..(p + 1) * n * k];
+            out.extend(thickness_quantiles(points, graph, k));
+            out
+        })
+        .collect();
+    rows.concat()
 }
 
 /// Per channel, the mean and standard deviation over the rows.
@@ -249,6 +256,17 @@ pub struct NoiseHeadMeta {
     pub input_scale: Vec<f32>,
     /// Where the head comes from, in words.
     pub provenance: String,
+    /// [`front_fingerprint`] of the model whose E_L layers it was fitted
+    /// on: another front gives other features, which the head would
+    /// misread. `None` in a description that predates it (then only the
+    /// widths are checked).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub front: Option<String>,
+    /// The patch size it was fitted on: its features (E_L's statistics,
+    /// the RMS radius) depend on it, so patches of another size get no
+    /// learned level. `None`: any size.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub patch_points: Option<usize>,
 }
 
 impl NoiseHeadMeta {
@@ -297,8 +315,9 @@ impl NoiseEstimator {
     /// σ of each patch (lists of equally many points in unit-sphere units,
     /// the pipeline's patch frame), with E_L's first two layers of `front`
     /// (run with the CPU kernels whatever `device` the head is on). `None`
-    /// where a patch has too few points for the first graph, or `front`'s
-    /// layers are not the widths the head was fitted on.
+    /// where a patch has too few points for the first graph, is not of the
+    /// size the head was fitted on, or `front`'s layers are not the widths
+    /// the head was fitted on.
     pub fn patch_levels(
         &self,
         front: &HybridPf,
@@ -306,7 +325,10 @@ impl NoiseEstimator {
         device: &Device,
     ) -> Option<Vec<f64>> {
         let n = patches.first()?.len();
-        if n <= front.k || patches.iter().any(|p| p.len() != n) {
+        if n <= front.k
+            || patches.iter().any(|p| p.len() != n)
+            || self.meta.patch_points.is_some_and(|fitted| fitted != n)
+        {
             return None;
         }
         let mut levels = Vec::with_capacity(patches.len());
@@ -320,7 +342,7 @@ impl NoiseEstimator {
                 n,
                 c: 3,
             };
-            let layers = long_front_rows(front, &x);
+            let layers = long_first_layers(front, &x);
             if feature_count(layers.h1.c, layers.h2.c) != self.meta.features {
                 return None;
             }
@@ -345,27 +367,90 @@ impl NoiseEstimator {
         let meta_file = record.with_extension("json");
         let json = std::fs::read_to_string(&meta_file)
             .map_err(|e| format!("{}: {e}", meta_file.display()))?;
+        let bytes = std::fs::read(record).map_err(|e| format!("{}: {e}", record.display()))?;
+        Self::from_bytes(&bytes, &json, &record.display().to_string(), device)
+    }
+
+    /// A record's bytes and its description's JSON (`origin` names them in errors).
+    pub fn from_bytes(
+        record: &[u8],
+        meta_json: &str,
+        origin: &str,
+        device: &Device,
+    ) -> Result<Self, String> {
         let meta: NoiseHeadMeta =
-            serde_json::from_str(&json).map_err(|e| format!("{}: {e}", meta_file.display()))?;
+            serde_json::from_str(meta_json).map_err(|e| format!("{origin} (description): {e}"))?;
         if meta.architecture != NoiseHeadMeta::ARCHITECTURE
             || meta.input_mean.len() != meta.features
             || meta.input_scale.len() != meta.features
         {
-            return Err(format!(
-                "{}: not a noise head description",
-                meta_file.display()
-            ));
+            return Err(format!("{origin}: not a noise head description"));
         }
-        let bytes = std::fs::read(record).map_err(|e| format!("{}: {e}", record.display()))?;
-        let loaded = ModuleRecord::from_bytes(Bytes::from_bytes_vec(bytes))
-            .map_err(|e| format!("{}: {e}", record.display()))?;
+        let loaded = ModuleRecord::from_bytes(Bytes::from_bytes_vec(record.to_vec()))
+            .map_err(|e| format!("{origin}: {e}"))?;
         let head = meta
             .config()
             .init(device)
             .try_load_record(loaded)
-            .map_err(|e| format!("{}: {e}", record.display()))?;
+            .map_err(|e| format!("{origin}: {e}"))?;
         Ok(Self { head, meta })
     }
+
+    /// Whether the head reads `front`'s E_L layers: their widths give its
+    /// feature count, and their weights are the ones it was fitted on
+    /// (where its description records them). Else why not.
+    pub fn check_front(&self, front: &HybridPf) -> Result<(), String> {
+        let encoder = &front.long_encoder;
+        let widths = (encoder.conv1.c_out(), encoder.conv2.c_out());
+        let features = feature_count(widths.0, widths.1);
+        if features != self.meta.features {
+            return Err(format!(
+                "the noise head reads {} features; this model's E_L layers ({} and {} channels) give {features}",
+                self.meta.features, widths.0, widths.1
+            ));
+        }
+        match &self.meta.front {
+            Some(fitted) if *fitted != front_fingerprint(front) => Err(format!(
+                "the noise head was fitted on other E_L weights (fingerprint {fitted}, this model's {})",
+                front_fingerprint(front)
+            )),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// An identity of the layers [`patch_features`] reads: FNV-1a (64-bit) over
+/// the neighbour counts of E_L's first two graphs and the bits of every
+/// parameter of its first two EdgeConv layers, as 16 hex digits. Written
+/// here because it must be the same on every machine and Rust version
+/// (std's `DefaultHasher` promises neither) and is ten lines.
+pub fn front_fingerprint(model: &HybridPf) -> String {
+    const OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+    const PRIME: u64 = 0x0000_0100_0000_01b3;
+    let mut hash = OFFSET;
+    let mut eat = |bytes: &[u8]| {
+        for &b in bytes {
+            hash = (hash ^ b as u64).wrapping_mul(PRIME);
+        }
+    };
+    let encoder = &model.long_encoder;
+    eat(&(model.k as u64).to_le_bytes());
+    eat(&(encoder.k as u64).to_le_bytes());
+    for conv in [&encoder.conv1, &encoder.conv2] {
+        for linear in conv.linears() {
+            let weight = linear.weight.val().into_data();
+            for v in weight.iter::<f32>() {
+                eat(&v.to_bits().to_le_bytes());
+            }
+            if let Some(bias) = &linear.bias {
+                for v in bias.val().into_data().iter::<f32>() {
+                    eat(&v.to_bits().to_le_bytes());
+                }
+            }
+        }
+        eat(&[conv.activation as u8]);
+    }
+    format!("{hash:016x}")
 }
 
 #[cfg(test)]
@@ -462,6 +547,8 @@ mod tests {
             input_mean: vec![0.5; features],
             input_scale: vec![2.0; features],
             provenance: "test".into(),
+            front: None,
+            patch_points: None,
         };
         let estimator = NoiseEstimator { head, meta };
         let dir = std::env::temp_dir().join(format!("noise-head-{}", std::process::id()));
@@ -479,5 +566,45 @@ mod tests {
         // Rows of another width are not read.
         assert!(loaded.levels(&rows[1..], &device).is_empty());
         std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_head_reads_only_the_front_it_was_fitted_on() {
+        let device = Device::flex();
+        let fitted = crate::HybridPfConfig::fast().init(&device);
+        let other = crate::HybridPfConfig::fast().init(&device);
+        assert_eq!(
+            front_fingerprint(&fitted),
+            front_fingerprint(&fitted.clone())
+        );
+        assert_ne!(front_fingerprint(&fitted), front_fingerprint(&other));
+        let encoder = &fitted.long_encoder;
+        let features = feature_count(encoder.conv1.c_out(), encoder.conv2.c_out());
+        let meta = |front: Option<String>, features: usize| NoiseHeadMeta {
+            architecture: NoiseHeadMeta::ARCHITECTURE.into(),
+            features,
+            hidden: vec![4],
+            input_mean: vec![0.0; features],
+            input_scale: vec![1.0; features],
+            provenance: "test".into(),
+            front,
+            patch_points: None,
+        };
+        let estimator = |meta: NoiseHeadMeta| NoiseEstimator {
+            head: meta.config().init(&device),
+            meta,
+        };
+        let pinned = estimator(meta(Some(front_fingerprint(&fitted)), features));
+        assert!(pinned.check_front(&fitted).is_ok());
+        assert!(
+            pinned
+                .check_front(&other)
+                .unwrap_err()
+                .contains("other E_L weights")
+        );
+        // A description without a fingerprint is checked on the widths alone.
+        assert!(estimator(meta(None, features)).check_front(&other).is_ok());
+        let wider = estimator(meta(None, features + 2));
+        assert!(wider.check_front(&fitted).unwrap_err().contains("features"));
     }
 }

@@ -273,25 +273,15 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
         };
     }
     plan.dump = args.dump.clone();
-    plan.noise_head = args
-        .noise_head
-        .as_ref()
-        .map(|p| hybridpf_model::noise_head::NoiseEstimator::load(p, &device))
-        .transpose()?;
-    if let Some(head) = &plan.noise_head {
+    if let Some(path) = &args.noise_head {
         // Else alpha=auto would fall back to the residual estimator unseen.
-        let [c1, c2, _] = meta.config.long_widths;
         if plan.velocity_reference {
             return Err("--noise-head does not apply to --reference-vm".into());
         }
-        if hybridpf_model::noise_head::feature_count(c1, c2) != head.meta.features {
-            return Err(format!(
-                "--noise-head reads {} features; {}'s E_L layers give {}",
-                head.meta.features,
-                args.model.display(),
-                hybridpf_model::noise_head::feature_count(c1, c2)
-            ));
-        }
+        let head = hybridpf_model::noise_head::NoiseEstimator::load(path, &device)?;
+        let levels = hybridpf_engine::LearnedLevels::new(&model, head)
+            .map_err(|e| format!("--noise-head {}: {e}", path.display()))?;
+        plan.noise_head = Some(std::sync::Arc::new(levels));
     }
     plan.graded = match args.graded.as_deref() {
         None => None,

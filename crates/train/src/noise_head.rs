@@ -13,8 +13,10 @@ use burn::prelude::*;
 use clap::Args;
 use hybridpf_engine::{PatchConfig, PatchPlan};
 use hybridpf_model::cpu::Rows;
-use hybridpf_model::cpu_forward::long_front_rows;
-use hybridpf_model::noise_head::{NoiseEstimator, NoiseHead, NoiseHeadMeta, patch_features};
+use hybridpf_model::cpu_forward::long_first_layers;
+use hybridpf_model::noise_head::{
+    NoiseEstimator, NoiseHead, NoiseHeadMeta, front_fingerprint, patch_features,
+};
 use hybridpf_model::{HybridPf, weights};
 use hybridpf_pointcloud::UnitSphere;
 use hybridpf_pointcloud::noise::{NoiseKind, add_noise};
@@ -91,7 +93,7 @@ fn labelled_patches(
             n: batch.patch_size,
             c: 3,
         };
-        let f = long_front_rows(front, &x);
+        let f = long_first_layers(front, &x);
         features.extend(patch_features(&x, &f));
         labels.extend(
             batch
@@ -160,6 +162,8 @@ pub fn fit(args: NoiseHeadArgs) -> Result<(), String> {
         input_mean,
         input_scale,
         provenance: String::new(),
+        front: Some(front_fingerprint(&front)),
+        patch_points: Some(config.patch_size),
     };
     meta.standardise(&mut features);
 

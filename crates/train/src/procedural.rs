@@ -161,6 +161,44 @@ impl Primitive {
         }
     }
 
+    /// Signed distance to the surface (negative inside).
+    #[cfg(test)]
+    fn signed_distance(&self, p: [f64; 3]) -> f64 {
+        // Outside part: the length of the positive excesses; inside: the
+        // largest (least negative) one.
+        let combine = |q: &[f64]| {
+            let outside = q.iter().map(|v| v.max(0.0).powi(2)).sum::<f64>().sqrt();
+            let inside = q.iter().copied().fold(f64::NEG_INFINITY, f64::max).min(0.0);
+            outside + inside
+        };
+        match *self {
+            Primitive::Cuboid {
+                centre,
+                frame,
+                half,
+            } => {
+                let l = local(&frame, centre, p);
+                combine(&[0, 1, 2].map(|a| l[a].abs() - half[a]))
+            }
+            Primitive::Sphere { centre, radius } => {
+                let d = sub(p, centre);
+                dot(d, d).sqrt() - radius
+            }
+            Primitive::Cylinder {
+                centre,
+                frame,
+                radius,
+                half_length,
+            } => {
+                let l = local(&frame, centre, p);
+                combine(&[
+                    (l[0] * l[0] + l[1] * l[1]).sqrt() - radius,
+                    l[2].abs() - half_length,
+                ])
+            }
+        }
+    }
+
     /// A point uniformly distributed over the surface.
     fn sample(&self, rng: &mut ChaCha8Rng) -> [f64; 3] {
         match *self {
@@ -266,6 +304,26 @@ impl Csg {
         } else {
             in_other_solid(None) && !in_other_hole(Some(source - self.solids.len()))
         }
+    }
+
+    /// Signed distance to the result's surface (negative inside): exact
+    /// away from where primitives meet, a bound near those edges (the
+    /// usual max/min composition). Its magnitude is the point-to-surface
+    /// distance that judges filtered clouds of these shapes, which have no
+    /// mesh (in the tests: validation has meshes).
+    #[cfg(test)]
+    pub fn signed_distance(&self, p: [f64; 3]) -> f64 {
+        let solid = self
+            .solids
+            .iter()
+            .map(|s| s.signed_distance(p))
+            .fold(f64::INFINITY, f64::min);
+        let hole = self
+            .holes
+            .iter()
+            .map(|h| h.signed_distance(p))
+            .fold(f64::INFINITY, f64::min);
+        solid.max(-hole)
     }
 
     /// Uniform samples of the boundary: up to `n` points and the boundary's
@@ -704,6 +762,39 @@ mod tests {
 
     fn box_at(centre: [f64; 3], half: [f64; 3]) -> Primitive {
         cuboid(centre, half)
+    }
+
+    #[test]
+    fn signed_distance_of_a_box_minus_a_ball() {
+        let csg = Csg {
+            solids: vec![box_at([0.0; 3], [1.0, 1.0, 1.0])],
+            holes: vec![Primitive::Sphere {
+                centre: [0.0; 3],
+                radius: 0.5,
+            }],
+        };
+        let cases = [
+            ([2.0, 0.0, 0.0], 1.0),         // outside a face
+            ([2.0, 2.0, 1.0], 2f64.sqrt()), // outside an edge
+            ([0.9, 0.0, 0.0], -0.1),        // in the wall, near the outside
+            ([0.6, 0.0, 0.0], -0.1),        // in the wall, near the cavity
+            ([0.0, 0.0, 0.2], 0.3),         // in the cavity
+        ];
+        for (p, want) in cases {
+            let got = csg.signed_distance(p);
+            assert!((got - want).abs() < 1e-12, "{p:?}: {got} against {want}");
+        }
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let frame = random_frame(&mut rng);
+        let cylinder = Primitive::Cylinder {
+            centre: [0.0; 3],
+            frame,
+            radius: 0.2,
+            half_length: 0.5,
+        };
+        for _ in 0..200 {
+            assert!(cylinder.signed_distance(cylinder.sample(&mut rng)).abs() < 1e-12);
+        }
     }
 
     #[test]

@@ -72,7 +72,7 @@ pub struct ValidationPlan {
     pub ensemble: usize,
     /// `alpha=auto` reads each patch's level with this learned head
     /// instead of the residual estimator.
-    pub noise_head: Option<hybridpf_model::noise_head::NoiseEstimator>,
+    pub noise_head: Option<std::sync::Arc<hybridpf_engine::LearnedLevels>>,
 }
 
 /// The LongModule alone as StraightPCF's VelocityModule: 4 Euler steps of
@@ -83,6 +83,10 @@ struct VelocityDenoiser {
 }
 
 impl PatchDenoiser for VelocityDenoiser {
+    fn levels(&self) -> Option<std::sync::Arc<dyn hybridpf_engine::PatchLevels>> {
+        None
+    }
+
     fn denoise(
         &mut self,
         patches: &[Vec<[f32; 3]>],
@@ -133,9 +137,7 @@ pub fn validate(
         })
     } else {
         let mut denoiser = ModelDenoiser::new(model.clone(), device.clone());
-        if let Some(head) = &plan.noise_head {
-            denoiser = denoiser.with_noise_head(head.clone());
-        }
+        denoiser.noise_head = plan.noise_head.clone();
         Box::new(RotationEnsemble::new(denoiser, plan.ensemble))
     };
     let mut results = Vec::new();
@@ -425,4 +427,104 @@ pub fn markdown_table(summaries: &[Summary]) -> String {
         );
     }
     s
+}
+
+#[cfg(test)]
+mod tests {
+    use hybridpf_engine::{ModelDenoiser, PatchConfig, StepRule, filter_positions};
+    use hybridpf_model::noise_head::NoiseEstimator;
+    use hybridpf_pointcloud::UnitSphere;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    use super::*;
+    use crate::procedural::{Csg, Family, generate};
+
+    /// Mean squared distance to the shape's surface, in the clean cloud's
+    /// unit sphere (one-sided P2M, ×10⁴; the shapes have no mesh).
+    fn surface_distance(shape: &Csg, cloud: &[[f64; 3]], clean: &[[f64; 3]]) -> f64 {
+        let radius = UnitSphere::of(clean).unwrap().radius;
+        let sum: f64 = cloud
+            .iter()
+            .map(|&p| (shape.signed_distance(p) / radius).powi(2))
+            .sum();
+        sum / cloud.len() as f64 * 1e4
+    }
+
+    /// The failure the project was filed for: a solid with internal
+    /// cavities whose walls are thinner than the point spacing, quiet or
+    /// clean, came back worse than it went in (7.7× its input's CD at
+    /// 0.25 %) with the residual noise estimate. Two such shapes the
+    /// training pools never draw (their own random streams), 10K points,
+    /// the shipped model and noise head as `hybridpf filter` runs them.
+    #[test]
+    fn quiet_and_clean_cavity_shapes_stay_put() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../..");
+        let device = Device::flex();
+        let (model, meta) =
+            hybridpf_model::weights::load(&root.join("models/default.bpk"), &device)
+                .expect("the shipped model");
+        let head = NoiseEstimator::load(&root.join("models/noise-head.bpk"), &device)
+            .expect("the shipped noise head");
+        let mut denoiser = ModelDenoiser::new(model, device)
+            .with_noise_head(head)
+            .expect("the head reads the shipped model");
+        let rule = StepRule::Auto {
+            table: meta.schedule.clone(),
+            iterations: None,
+        };
+        for stream in [u64::MAX, u64::MAX - 1] {
+            let mut rng = ChaCha8Rng::seed_from_u64(29);
+            rng.set_stream(stream);
+            let shape = generate(Family::Cavities, &mut rng);
+            let clean = shape.sample_blue_noise(10_000, 1);
+            let score = |cloud: &[[f64; 3]]| {
+                (
+                    chamfer_distance(cloud, &clean).unwrap() * 1e4,
+                    surface_distance(&shape, cloud, &clean),
+                )
+            };
+            let mut filter = |cloud: &[[f64; 3]]| {
+                filter_positions(
+                    cloud,
+                    &PatchConfig::default(),
+                    &mut denoiser,
+                    &rule,
+                    16,
+                    &mut |_, _| {},
+                )
+                .unwrap()
+                .0
+            };
+            let one_percent = score(&add_noise(&clean, NoiseKind::Gaussian, 0.01, 2));
+            for (kind, level) in [
+                (NoiseKind::Gaussian, 0.0025),
+                (NoiseKind::Gaussian, 0.005),
+                (NoiseKind::Uniform, 0.0025),
+                (NoiseKind::Uniform, 0.005),
+            ] {
+                let noisy = add_noise(&clean, kind, level, 2);
+                let (input, output) = (score(&noisy), score(&filter(&noisy)));
+                println!("cavities {stream:x} {kind:?} {level}: {input:?} → {output:?}");
+                assert!(
+                    output.0 < input.0 && output.1 < input.1,
+                    "cavities {stream:x}, {kind:?} {level}: CD {:.3} → {:.3}, surface {:.3} → {:.3}",
+                    input.0,
+                    output.0,
+                    input.1,
+                    output.1
+                );
+            }
+            let moved = score(&filter(&clean));
+            println!("cavities {stream:x} clean: {moved:?} against 1 % noise's {one_percent:?}");
+            assert!(
+                moved.0 <= 0.2 * one_percent.0 && moved.1 <= 0.4 * one_percent.1,
+                "cavities {stream:x}, clean: CD {:.3} / surface {:.3} against 1 % noise's {:.3} / {:.3}",
+                moved.0,
+                moved.1,
+                one_percent.0,
+                one_percent.1
+            );
+        }
+    }
 }
