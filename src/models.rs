@@ -102,22 +102,31 @@ pub fn noise_head(device: &Device) -> Result<NoiseEstimator, CliError> {
     .map_err(CliError::Pipeline)
 }
 
-/// `model` as a denoiser, reading noise levels as `choice` asks: `None`
-/// (the default) takes the embedded head where it reads this model's E_L
-/// layers and the residual estimator where not, with a note saying why;
-/// `Learned` insists on the head. Returns the denoiser, the estimator it
-/// uses and the note.
+/// `model` as a denoiser for patches of `patch_size` points, reading noise
+/// levels as `choice` asks: `None` (the default) takes the embedded head
+/// where it reads this model's E_L layers and patches of this size, and the
+/// residual estimator where not, with a note saying why; `Learned` insists
+/// on the head. Returns the denoiser, the estimator it uses and the note.
 pub fn denoiser(
     model: HybridPf,
     device: Device,
     choice: Option<NoiseEstimatorChoice>,
+    patch_size: usize,
 ) -> Result<(ModelDenoiser, NoiseEstimatorChoice, Option<String>), CliError> {
     let plain = ModelDenoiser::new(model, device);
     if choice == Some(NoiseEstimatorChoice::Residual) {
         return Ok((plain, NoiseEstimatorChoice::Residual, None));
     }
     let head = noise_head(&Device::flex())?;
-    let why_not = match head.check_front(&plain.model) {
+    let fits = head
+        .check_front(&plain.model)
+        .and_then(|()| match head.meta.patch_points {
+            Some(fitted) if fitted != patch_size => Err(format!(
+                "the noise head reads patches of {fitted} points, not {patch_size}"
+            )),
+            _ => Ok(()),
+        });
+    let why_not = match fits {
         Ok(()) => {
             let learned = hybridpf_engine::LearnedLevels::new(&plain.model, head)
                 .map_err(CliError::Pipeline)?;
@@ -142,18 +151,25 @@ pub fn denoiser(
 }
 
 /// The noise levels `alpha=auto` plans `points` with, read by `choice`
-/// with the embedded model: each patch's seed point and level, and the
-/// whole cloud's (fractions of the bounding-sphere radius; patches of
-/// `patch_size` points at the default coverage).
+/// with the embedded model (`None`: as the filter reads them, the learned
+/// estimate where it can read the patches and the residual one where not):
+/// each patch's seed point and level, and the whole cloud's (fractions of
+/// the bounding-sphere radius; patches of `patch_size` points at the
+/// default coverage).
 pub fn planned_levels(
     points: &[[f64; 3]],
     patch_size: usize,
-    choice: NoiseEstimatorChoice,
-) -> Result<(Vec<[f64; 3]>, Vec<f64>, f64), CliError> {
+    choice: Option<NoiseEstimatorChoice>,
+) -> Result<PlannedLevels, CliError> {
     use hybridpf_engine::{PatchConfig, PatchDenoiser, PatchPlan, StepRule};
+    if points.is_empty() || patch_size == 0 {
+        return Err(CliError::Usage(
+            "no points to estimate the noise of, or a patch size of 0".into(),
+        ));
+    }
     let device = Device::flex();
     let (model, meta) = load(None, &device)?;
-    let (denoiser, _, _) = denoiser(model, device, Some(choice))?;
+    let (denoiser, mut used, _) = denoiser(model, device, choice, patch_size)?;
     let config = PatchConfig {
         patch_size,
         coverage: hybridpf_engine::DEFAULT_COVERAGE,
@@ -167,24 +183,44 @@ pub fn planned_levels(
         .map(|p| plan.patch_input(points, p))
         .collect();
     let learned = hybridpf_engine::learned_levels(denoiser.levels().as_deref(), &rule, &inputs);
-    if choice == NoiseEstimatorChoice::Learned && learned.is_none() {
-        return Err(CliError::Usage(format!(
-            "the learned estimator cannot read patches of this cloud ({} points; it reads patches of {} points)",
-            points.len(),
-            denoiser
-                .noise_head
-                .as_ref()
-                .and_then(|l| l.meta().patch_points)
-                .map_or("more than 32".to_string(), |p| p.to_string())
-        )));
+    if learned.is_none() && used == NoiseEstimatorChoice::Learned {
+        if choice == Some(NoiseEstimatorChoice::Learned) {
+            return Err(CliError::Usage(format!(
+                "the learned estimator cannot read the patches of this cloud ({} points; it reads patches of {} points)",
+                points.len(),
+                denoiser
+                    .noise_head
+                    .as_ref()
+                    .and_then(|l| l.meta().patch_points)
+                    .map_or("more than 32".to_string(), |p| p.to_string())
+            )));
+        }
+        // As the filter does: the residual estimate where the head cannot read.
+        used = NoiseEstimatorChoice::Residual;
     }
     let planned = hybridpf_engine::plan_steps_with(points, &plan, &rule, learned.as_deref());
-    let seeds = plan
-        .patches
-        .iter()
-        .map(|p| points[p.seed as usize])
-        .collect();
-    Ok((seeds, planned.levels, planned.cloud_level.unwrap_or(0.0)))
+    Ok(PlannedLevels {
+        seeds: plan
+            .patches
+            .iter()
+            .map(|p| points[p.seed as usize])
+            .collect(),
+        levels: planned.levels,
+        cloud: planned.cloud_level.unwrap_or(0.0),
+        used,
+    })
+}
+
+/// [`planned_levels`]' answer.
+pub struct PlannedLevels {
+    /// Each patch's seed point.
+    pub seeds: Vec<[f64; 3]>,
+    /// Each patch's level.
+    pub levels: Vec<f64>,
+    /// The whole cloud's level.
+    pub cloud: f64,
+    /// The estimator that read them.
+    pub used: NoiseEstimatorChoice,
 }
 
 #[cfg(test)]
@@ -195,7 +231,7 @@ mod tests {
     fn the_embedded_head_reads_the_embedded_model() {
         let device = Device::flex();
         let (model, _) = load(None, &device).unwrap();
-        let (denoiser, used, note) = denoiser(model.clone(), device.clone(), None).unwrap();
+        let (denoiser, used, note) = denoiser(model.clone(), device.clone(), None, 1000).unwrap();
         assert_eq!(used, NoiseEstimatorChoice::Learned);
         assert!(note.is_none());
         assert!(denoiser.noise_head.is_some());
@@ -203,6 +239,19 @@ mod tests {
             denoiser_for(model, &device, Some(NoiseEstimatorChoice::Residual));
         assert_eq!(used, NoiseEstimatorChoice::Residual);
         assert!(denoiser.noise_head.is_none());
+    }
+
+    #[test]
+    fn another_patch_size_falls_back_to_the_residual_estimator_or_is_refused() {
+        let device = Device::flex();
+        let (model, _) = load(None, &device).unwrap();
+        let (denoiser, used, note) =
+            super::denoiser(model.clone(), device.clone(), None, 500).unwrap();
+        assert_eq!(used, NoiseEstimatorChoice::Residual);
+        assert!(denoiser.noise_head.is_none());
+        assert!(note.unwrap().contains("patches of 1000 points, not 500"));
+        let learned = Some(NoiseEstimatorChoice::Learned);
+        assert!(super::denoiser(model, device, learned, 500).is_err());
     }
 
     #[test]
@@ -216,7 +265,7 @@ mod tests {
         assert_eq!(used, NoiseEstimatorChoice::Residual);
         assert!(denoiser.noise_head.is_none());
         assert!(note.unwrap().contains("other E_L weights"));
-        let refused = super::denoiser(fresh, device, Some(NoiseEstimatorChoice::Learned));
+        let refused = super::denoiser(fresh, device, Some(NoiseEstimatorChoice::Learned), 1000);
         assert!(matches!(refused, Err(CliError::Usage(m)) if m.contains("other E_L weights")));
     }
 
@@ -251,16 +300,25 @@ mod tests {
             NoiseEstimatorChoice::Learned,
             NoiseEstimatorChoice::Residual,
         ] {
-            let (seeds, levels, cloud) = planned_levels(&points, 1000, choice).unwrap();
-            assert_eq!(seeds.len(), levels.len());
-            assert!(!levels.is_empty());
-            assert!((0.0025..0.01).contains(&cloud), "{choice:?}: {cloud}");
+            let read = planned_levels(&points, 1000, Some(choice)).unwrap();
+            assert_eq!(read.used, choice);
+            assert_eq!(read.seeds.len(), read.levels.len());
+            assert!(!read.levels.is_empty());
+            assert!(
+                (0.0025..0.01).contains(&read.cloud),
+                "{choice:?}: {}",
+                read.cloud
+            );
         }
-        assert!(planned_levels(&points[..20], 1000, NoiseEstimatorChoice::Learned).is_err());
-        // Patches of another size than the head was fitted on (1000).
-        assert!(planned_levels(&points[..800], 1000, NoiseEstimatorChoice::Learned).is_err());
-        assert!(planned_levels(&points, 500, NoiseEstimatorChoice::Learned).is_err());
-        assert!(planned_levels(&points[..800], 1000, NoiseEstimatorChoice::Residual).is_ok());
+        let learned = Some(NoiseEstimatorChoice::Learned);
+        assert!(planned_levels(&points[..20], 1000, learned).is_err());
+        assert!(planned_levels(&[], 1000, None).is_err());
+        // Patches of another size than the head was fitted on (1000): an
+        // error when the learned estimate is asked for, else the residual.
+        assert!(planned_levels(&points[..800], 1000, learned).is_err());
+        assert!(planned_levels(&points, 500, learned).is_err());
+        let small = planned_levels(&points[..800], 1000, None).unwrap();
+        assert_eq!(small.used, NoiseEstimatorChoice::Residual);
     }
 
     fn denoiser_for(
@@ -268,6 +326,6 @@ mod tests {
         device: &Device,
         choice: Option<NoiseEstimatorChoice>,
     ) -> (ModelDenoiser, NoiseEstimatorChoice, Option<String>) {
-        super::denoiser(model, device.clone(), choice).unwrap()
+        super::denoiser(model, device.clone(), choice, 1000).unwrap()
     }
 }

@@ -310,10 +310,9 @@ fn organized_pcd_keeps_its_grid_and_missing_returns() {
     for name in ["pcl_organized_binary.pcd", "pcl_organized_ascii.pcd"] {
         let input = root.join(name);
         let output = dir.path().join(name);
-        // A fixed step: this synthetic ring scan is read as nearly clean
-        // (0.01 %) by the learned noise estimate, which would leave it as
-        // it is, and the point here is that moved points are written back
-        // in their grid cells.
+        // A fixed step: what is tested is that moved points are written
+        // back in their grid cells, whatever a noise estimate makes of this
+        // synthetic ring scan.
         filter_ok(&input, &output, &["--alpha", "0.8"]);
         let (a, b) = (
             read(&std::fs::read(&input).unwrap()),

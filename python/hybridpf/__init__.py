@@ -256,15 +256,17 @@ def write(
 
 
 def estimate_noise(
-    points, *, per_patch: bool = False, patch_size: int = 1000, estimator: str = "learned"
+    points, *, per_patch: bool = False, patch_size: int = 1000, estimator: Optional[str] = None
 ):
     """The estimated noise of a cloud: the per-axis standard deviation as a
     fraction of its bounding-sphere radius (what ``alpha="auto"`` reads).
 
-    ``estimator``: ``"learned"`` (the embedded noise head, which the filter
-    uses by default; the cloud's level is the median of its patches') or
-    ``"residual"`` (the classical estimator, which reads fine geometry such
-    as thin walls and blades as noise).
+    ``estimator``: ``None`` (as the filter reads it: the embedded learned
+    noise head where it can read the cloud's patches, of 1000 points, and
+    the classical residual estimate where not; a cloud's level is then the
+    median of its patches'), ``"learned"`` (the head, or ValueError where it
+    cannot read the patches) or ``"residual"`` (the classical estimator,
+    which reads fine geometry such as thin walls and blades as noise).
 
     With ``per_patch=True``: ``(seeds, levels)``, each patch's seed point
     (a (P, 3) float64 array) and its level, as the filter plans its patches.

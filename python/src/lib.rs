@@ -96,48 +96,65 @@ fn filter_file(
 /// The estimated noise level of `points` (the per-axis standard deviation
 /// as a fraction of the bounding-sphere radius), or with `per_patch` each
 /// patch's seed point and level, as `alpha=auto` plans the filter; read by
-/// `estimator` (`learned`: the embedded noise head, the filter's default;
-/// `residual`: the classical estimator).
+/// `estimator` (`None`: as the filter reads them, the embedded noise head
+/// where it reads the patches and the residual estimate where not;
+/// `learned`: the head, or an error; `residual`: the classical estimator).
 #[pyfunction]
-#[pyo3(signature = (xyz, per_patch=false, patch_size=1000, estimator="learned"))]
+#[pyo3(signature = (xyz, per_patch=false, patch_size=1000, estimator=None))]
 fn estimate_noise<'py>(
     py: Python<'py>,
     xyz: &[u8],
     per_patch: bool,
     patch_size: usize,
-    estimator: &str,
+    estimator: Option<&str>,
 ) -> PyResult<Bound<'py, PyAny>> {
-    let choice =
-        <NoiseEstimatorChoice as clap::ValueEnum>::from_str(estimator, false).map_err(|_| {
-            PyValueError::new_err(format!(
-                "estimator must be 'learned' or 'residual', not {estimator:?}"
-            ))
-        })?;
+    let choice = estimator
+        .map(|e| {
+            <NoiseEstimatorChoice as clap::ValueEnum>::from_str(e, false).map_err(|_| {
+                PyValueError::new_err(format!(
+                    "estimator must be 'learned', 'residual' or None, not {e:?}"
+                ))
+            })
+        })
+        .transpose()?;
     let (_, finite) = arrays::finite_rows(&arrays::rows(xyz)?);
-    if !per_patch && choice == NoiseEstimatorChoice::Residual {
-        let level = py.detach(|| hybridpf_pointcloud::noise_level::estimate_noise_level(&finite));
-        return match level {
-            Some(level) => Ok(level.into_pyobject(py)?.into_any()),
-            None => Err(PyValueError::new_err(format!(
-                "{} finite points are too few to estimate the noise",
-                finite.len()
-            ))),
-        };
-    }
+    let too_few = || {
+        PyValueError::new_err(format!(
+            "{} finite points are too few to estimate the noise",
+            finite.len()
+        ))
+    };
     if patch_size == 0 || (per_patch && finite.len() < patch_size) {
         return Err(PyValueError::new_err(format!(
             "per_patch needs at least patch_size ({patch_size}) finite points, and patch_size > 0; the cloud has {}",
             finite.len()
         )));
     }
-    let (seeds, levels, cloud) = py
+    let residual_cloud =
+        || py.detach(|| hybridpf_pointcloud::noise_level::estimate_noise_level(&finite));
+    if !per_patch && choice == Some(NoiseEstimatorChoice::Residual) {
+        return Ok(residual_cloud()
+            .ok_or_else(too_few)?
+            .into_pyobject(py)?
+            .into_any());
+    }
+    if finite.is_empty() {
+        return Err(too_few());
+    }
+    let read = py
         .detach(|| hybridpf::models::planned_levels(&finite, patch_size, choice))
         .map_err(to_py)?;
     if !per_patch {
-        return Ok(cloud.into_pyobject(py)?.into_any());
+        // The whole cloud's level the filter would use: the learned
+        // patches' median, or the residual estimate of the whole cloud.
+        let level = match read.used {
+            NoiseEstimatorChoice::Learned => Some(read.cloud),
+            NoiseEstimatorChoice::Residual => residual_cloud(),
+        };
+        return Ok(level.ok_or_else(too_few)?.into_pyobject(py)?.into_any());
     }
-    let seeds = arrays::to_bytes(py, &seeds);
-    let levels = arrays::f64s_to_bytes(py, &levels);
+    let seeds = arrays::to_bytes(py, &read.seeds);
+    let levels = arrays::f64s_to_bytes(py, &read.levels);
     Ok((seeds, levels).into_pyobject(py)?.into_any())
 }
 

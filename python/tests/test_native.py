@@ -374,7 +374,7 @@ def test_las_filtered_in_place_matches_filter_file(tmp_path):
 
 def test_estimate_noise():
     rng = np.random.default_rng(3)
-    for estimator in ["learned", "residual"]:
+    for estimator in [None, "learned", "residual"]:
         for level in [0.005, 0.02]:
             # Gaussian noise of σ = level on every coordinate (the level's meaning).
             noisy = sphere(8000, noise=0.0, dtype=np.float64) + level * rng.normal(size=(8000, 3))
@@ -387,8 +387,16 @@ def test_estimate_noise():
         assert np.all(levels > 0)
         with pytest.raises(ValueError):
             hybridpf.estimate_noise(np.zeros((5, 3)), estimator=estimator)
+        with pytest.raises(ValueError):
+            hybridpf.estimate_noise(np.full((50, 3), np.nan), estimator=estimator)
     # A clean cloud reads as clean to the learned estimator.
     assert hybridpf.estimate_noise(sphere(8000, noise=0.0)) < 0.001
+    # A cloud smaller than a patch: the residual estimate, as the filter
+    # takes it; the learned one cannot read it.
+    small = sphere(600, noise=0.0, dtype=np.float64) + 0.01 * rng.normal(size=(600, 3))
+    assert hybridpf.estimate_noise(small) == hybridpf.estimate_noise(small, estimator="residual")
+    with pytest.raises(ValueError):
+        hybridpf.estimate_noise(small, estimator="learned")
     with pytest.raises(ValueError):
         hybridpf.estimate_noise(sphere(100, noise=0.01), estimator="guess")
 

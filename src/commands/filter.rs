@@ -4,8 +4,8 @@ use std::path::PathBuf;
 
 use clap::{Args, ValueEnum};
 use hybridpf_engine::{
-    DenoiseError, Identity, PatchConfig, PatchDenoiser, PatchLevels, PlannedSteps, StepRule,
-    TileConfig, filter_positions_tiled,
+    DenoiseError, Identity, ModelDenoiser, PatchConfig, PatchDenoiser, PatchLevels, PlannedSteps,
+    StepRule, TileConfig, filter_positions_tiled,
 };
 use hybridpf_model::{PatchStep, StepSchedule};
 use hybridpf_pointcloud::outliers::{
@@ -448,10 +448,18 @@ impl FilterArgs {
                 iterations: self.iterations,
             },
         };
-        let (denoiser, _, note) = crate::models::denoiser(model, device, self.noise_estimator)?;
-        if let Some(note) = note {
-            progress.note(note);
-        }
+        // The noise estimator matters to alpha=auto alone.
+        let denoiser = match rule {
+            StepRule::Fixed(_) => ModelDenoiser::new(model, device),
+            _ => {
+                let (denoiser, _, note) =
+                    crate::models::denoiser(model, device, self.noise_estimator, self.patch_size)?;
+                if let Some(note) = note {
+                    progress.note(note);
+                }
+                denoiser
+            }
+        };
         Ok((Box::new(denoiser), rule))
     }
 }

@@ -42,7 +42,8 @@ fn noise_estimator(model: Option<&std::path::Path>) -> serde_json::Value {
         return serde_json::Value::Null;
     };
     let front = hybridpf_model::noise_head::front_fingerprint(&model);
-    match crate::models::denoiser(model, device, None) {
+    let patch_size = hybridpf_engine::PatchConfig::default().patch_size;
+    match crate::models::denoiser(model, device, None, patch_size) {
         Ok((_, used, note)) => serde_json::json!({ "default": used, "front": front, "note": note }),
         Err(_) => serde_json::Value::Null,
     }

@@ -194,7 +194,7 @@ async fn serve(args: ServeArgs) -> Result<(), CliError> {
         },
     };
     let (denoiser, noise_estimator, note) =
-        crate::models::denoiser(model, device, args.noise_estimator)?;
+        crate::models::denoiser(model, device, args.noise_estimator, args.patch_size)?;
     if let Some(note) = note {
         tracing::warn!("{note}");
     }

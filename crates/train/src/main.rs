@@ -216,6 +216,8 @@ struct ValidateArgs {
     reference_vm: Option<PathBuf>,
     /// `alpha=auto` reads each patch's noise level with this learned head
     /// (`hybridpf-train noise-head`) instead of the residual estimator.
+    /// `hybridpf filter` reads it with the embedded head: validate what
+    /// ships with `--noise-head models/noise-head.bpk`.
     #[arg(long)]
     noise_head: Option<PathBuf>,
     /// The coverage the VelocityModule reference is patched at (its test

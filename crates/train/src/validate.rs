@@ -121,7 +121,8 @@ pub fn noise_name(kind: NoiseKind) -> &'static str {
 }
 
 /// Filters a noisy sample of every mesh at every resolution and level,
-/// exactly as `hybridpf filter` does with alpha=auto.
+/// as `hybridpf filter` does with alpha=auto (its learned noise levels
+/// where `plan.noise_head` holds them, else the residual estimate).
 pub fn validate(
     model: &HybridPf,
     device: &Device,
