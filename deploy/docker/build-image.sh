@@ -20,8 +20,9 @@ revision=$(git -C "$root" rev-parse --short=12 HEAD 2>/dev/null || echo unknown)
 if [[ -n "$(git -C "$root" status --porcelain --untracked-files=no 2>/dev/null)" ]]; then
   revision="$revision-dirty"
 fi
-# The model version: the embedded record's digest (what /v1/info describes).
-model_version=$(sha256sum "$root/models/default.bpk" | cut -c1-16)
+# The model version: the digest of the embedded records, the model's and
+# its noise head's (what /v1/info describes).
+model_version=$(cat "$root/models/default.bpk" "$root/models/noise-head.bpk" | sha256sum | cut -c1-16)
 args=(--build-arg "BACKEND=$backend" --build-arg "GIT_REVISION=$revision"
       --build-arg "MODEL_VERSION=$model_version" -t "$tag")
 if [[ -n "$prebuilt" ]]; then
