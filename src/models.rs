@@ -118,18 +118,14 @@ pub fn denoiser(
         return Ok((plain, NoiseEstimatorChoice::Residual, None));
     }
     let head = noise_head(&Device::flex())?;
-    let fits = head
-        .check_front(&plain.model)
-        .and_then(|()| match head.meta.patch_points {
-            Some(fitted) if fitted != patch_size => Err(format!(
-                "the noise head reads patches of {fitted} points, not {patch_size}"
-            )),
-            _ => Ok(()),
-        });
-    let why_not = match fits {
-        Ok(()) => {
-            let learned = hybridpf_engine::LearnedLevels::new(&plain.model, head)
-                .map_err(CliError::Pipeline)?;
+    let learned = match head.meta.patch_points {
+        Some(fitted) if fitted != patch_size => Err(format!(
+            "the noise head reads patches of {fitted} points, not {patch_size}"
+        )),
+        _ => hybridpf_engine::LearnedLevels::new(&plain.model, head),
+    };
+    let why_not = match learned {
+        Ok(learned) => {
             let mut denoiser = plain;
             denoiser.noise_head = Some(std::sync::Arc::new(learned));
             return Ok((denoiser, NoiseEstimatorChoice::Learned, None));

@@ -112,9 +112,9 @@ pub fn values_to_patches(values: &[f32], n: usize) -> Vec<Vec<[f32; 3]>> {
 /// computed where the request is planned.
 #[derive(Debug)]
 pub struct LearnedLevels {
+    /// On the CPU (`Device::flex()`), as the head.
     front: HybridPf,
     estimator: NoiseEstimator,
-    device: Device,
 }
 
 impl LearnedLevels {
@@ -128,7 +128,6 @@ impl LearnedLevels {
                 head: estimator.head.to_device(&device),
                 meta: estimator.meta,
             },
-            device,
         })
     }
 
@@ -141,7 +140,7 @@ impl LearnedLevels {
 impl PatchLevels for LearnedLevels {
     fn patch_levels(&self, patches: &[Vec<[f32; 3]>]) -> Option<Vec<f64>> {
         self.estimator
-            .patch_levels(&self.front, patches, &self.device)
+            .patch_levels(&self.front, patches, &Device::flex())
     }
 }
 
