@@ -194,6 +194,8 @@ mod tests {
             scale: 1.0,
             velocity_steps: 0,
             gain: 1.0,
+            level: None,
+            level_after_step: 0.5,
         }
     }
 

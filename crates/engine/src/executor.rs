@@ -171,6 +171,13 @@ impl PatchDenoiser for ModelDenoiser {
                 "patches of one batch must have the same size".into(),
             ));
         }
+        if self.model.noise_input && steps.iter().any(|s| s.level.is_none()) {
+            return Err(DenoiseError::Backend(
+                "this model reads each patch's noise level, which a fixed alpha does not \
+                 estimate: use alpha=auto"
+                    .into(),
+            ));
+        }
         if n <= self.model.k {
             // Too few points for a kNN graph: nothing to denoise against.
             return Ok(patches.to_vec());
@@ -241,6 +248,8 @@ mod tests {
             scale: 2.0,
             velocity_steps: 1,
             gain,
+            level: None,
+            level_after_step: 0.5,
         };
         let patches = vec![patch.clone(); 3];
         let out = denoiser
@@ -268,10 +277,48 @@ mod tests {
         // network (and so comes back exactly as it went in).
         let still = PatchStep {
             gain: 1e-5,
+            level: None,
+            level_after_step: 0.5,
             ..step(1.0)
         };
         let out = denoiser.denoise(&patches[..1], 2, &[still]).unwrap();
         assert_eq!(out[0], patch);
+    }
+
+    /// A network that reads the noise level is stepped at each patch's, and
+    /// refuses, as an error and not a panic, steps that carry none (a fixed α).
+    #[test]
+    fn a_network_that_reads_the_level_takes_it_from_each_step() {
+        let device = Device::flex();
+        let model = HybridPfConfig::fast()
+            .init(&device)
+            .with_noise_input(hybridpf_model::NoiseInput::PERCENT);
+        let mut denoiser = ModelDenoiser::new(model, device);
+        let patch: Vec<[f32; 3]> = (0..40)
+            .map(|i| {
+                let t = i as f32 * 0.37;
+                [t.sin() * 0.1, t.cos() * 0.1, (t * 0.5).sin() * 0.05]
+            })
+            .collect();
+        let refused = denoiser.denoise(&[patch.clone()], 1, &[PatchStep::unbounded(1.0)]);
+        assert!(
+            matches!(&refused, Err(DenoiseError::Backend(m)) if m.contains("alpha=auto")),
+            "{refused:?}"
+        );
+        let at = |level: f32| PatchStep {
+            level: Some(level),
+            ..PatchStep::unbounded(1.0)
+        };
+        let out = denoiser
+            .denoise(&[patch.clone(), patch.clone()], 2, &[at(0.0), at(0.02)])
+            .unwrap();
+        assert_eq!(out.len(), 2);
+        // Zero weights on the level at the start: the same move at any level.
+        for (a, b) in out[0].iter().zip(&out[1]) {
+            for c in 0..3 {
+                assert!((a[c] - b[c]).abs() < 1e-5, "{a:?} {b:?}");
+            }
+        }
     }
 
     #[test]
@@ -300,6 +347,8 @@ mod tests {
                     _ => 0,
                 },
                 gain: if p == 0 { 0.5 } else { 1.0 },
+                level: None,
+                level_after_step: 0.5,
             })
             .collect();
         let batched = denoiser.denoise(&patches, 2, &steps).unwrap();

@@ -195,9 +195,14 @@ pub fn plan_steps_with(
         StepRule::AutoCloud { table, iterations } => {
             let level = NoiseField::estimate(points).map_or(0.0, |f| f.cloud_level());
             let schedule = schedule_for(table.as_ref(), level, points.len(), *iterations);
+            let step = PatchStep {
+                level: Some(level as f32),
+                level_after_step: level_after_step(table.as_ref()),
+                ..PatchStep::unbounded(schedule.alpha)
+            };
             PlannedSteps {
                 iterations: schedule.iterations,
-                steps: vec![PatchStep::unbounded(schedule.alpha); patches],
+                steps: vec![step; patches],
                 levels: vec![level; patches],
                 cloud_level: Some(level),
             }
@@ -256,17 +261,24 @@ pub fn plan_steps_with(
             let velocity_steps = table.as_ref().map_or(0, |t| t.velocity_steps(cloud_level));
             let noise_scale = table.as_ref().and_then(|t| t.noise_scale);
             let quiet_gain = table.as_ref().and_then(|t| t.quiet_gain);
+            let level_after_step = level_after_step(table.as_ref());
             let steps = levels
                 .iter()
                 .map(|&level| match estimated {
                     // Too few points to estimate anything: no bound, as is.
-                    false => PatchStep::unbounded(schedule.alpha),
+                    false => PatchStep {
+                        level: Some(level as f32),
+                        level_after_step,
+                        ..PatchStep::unbounded(schedule.alpha)
+                    },
                     true => PatchStep {
                         alpha: schedule.alpha,
                         velocity_steps,
                         max_displacement: bound.map_or(f32::INFINITY, |b| (b * level) as f32),
                         scale: noise_scale.map_or(1.0, |n| n.factor(level) as f32),
                         gain: quiet_gain.map_or(1.0, |q| q.gain(level, points.len()) as f32),
+                        level: Some(level as f32),
+                        level_after_step,
                     },
                 })
                 .collect();
@@ -278,6 +290,14 @@ pub fn plan_steps_with(
             }
         }
     }
+}
+
+/// The share of a patch's level a network that reads it is told is left
+/// after each step: the model's table's, else the paper table's.
+fn level_after_step(table: Option<&ScheduleTable>) -> f32 {
+    table
+        .unwrap_or(&hybridpf_model::inference::PAPER_SCHEDULE)
+        .level_after_step as f32
 }
 
 /// Filters `points` patch by patch, in batches of `batch` patches, calling

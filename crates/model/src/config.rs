@@ -48,6 +48,24 @@ pub struct HybridPfConfig {
     /// Neighbours in D_S's two feature-space graphs; `None`: `k`.
     #[config(default = "None")]
     pub short_decoder_k: Option<usize>,
+    /// E_S also reads each patch's noise level, one more input channel on
+    /// every point; `None`: the network reads the level from the patch
+    /// alone (and records written before the option read as `None`).
+    #[config(default = "None")]
+    pub noise_input: Option<NoiseInput>,
+}
+
+/// How E_S reads a patch's noise level σ (unit-sphere units, RMS per
+/// coordinate): σ / `unit` on every point.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct NoiseInput {
+    pub unit: f32,
+}
+
+impl NoiseInput {
+    /// σ / 1 %: the levels users have (0–3 %) read 0–3, as large as a
+    /// patch's coordinates and E_L's features.
+    pub const PERCENT: Self = Self { unit: 0.01 };
 }
 
 /// A cheaper third EdgeConv: its per-edge c × c Linear factored through
@@ -110,6 +128,16 @@ impl HybridPfConfig {
         self
     }
 
+    /// E_S's input channels: xyz, E_L's features (unless the BaselineScore
+    /// ablation), the noise level (where read).
+    pub fn short_input_width(&self) -> usize {
+        3 + if self.long_conditioning {
+            self.long_widths[2]
+        } else {
+            0
+        } + usize::from(self.noise_input.is_some())
+    }
+
     /// Trainable parameters (BatchNorm γ and β counted, running statistics
     /// not), with and without D_L, from the layer table alone.
     pub fn parameter_counts(&self) -> ParameterCounts {
@@ -130,11 +158,7 @@ impl HybridPfConfig {
         }
         let long_encoder = encoder(3, self.long_widths, self.long_conv3);
         let long_decoder = fc_decoder(self.long_widths[2], self.long_decoder_hidden);
-        let short_in = 3 + if self.long_conditioning {
-            self.long_widths[2]
-        } else {
-            0
-        };
+        let short_in = self.short_input_width();
         let short_encoder = encoder(short_in, self.short_widths, self.short_conv3);
         let [d1, d2] = self.short_decoder_widths;
         let short_decoder = match self.short_decoder {
@@ -182,11 +206,7 @@ impl HybridPfConfig {
                 + knn(w[0])
                 + knn(w[1])
         };
-        let short_in = 3 + if self.long_conditioning {
-            self.long_widths[2]
-        } else {
-            0
-        };
+        let short_in = self.short_input_width();
         let [d1, d2] = self.short_decoder_widths;
         let short_decoder = match self.short_decoder {
             ShortDecoder::EdgeConv => {

@@ -12,15 +12,26 @@ use crate::encoder::FeatureEncoder;
 use crate::knn::knn_rows;
 use crate::network::{HybridPf, LongFront};
 
-/// The score s(x, E_L(x)) of `x` [B, N, 3].
-pub fn score(model: &HybridPf, x: Tensor<3>) -> Tensor<3> {
+/// The score s(x, E_L(x)) of `x` [B, N, 3] (at each patch's noise
+/// level `levels`, for a network that reads it: [`HybridPf::score_at`]).
+pub fn score(model: &HybridPf, x: Tensor<3>, levels: Option<&[f32]>) -> Tensor<3> {
     let device = x.device();
     let x = Rows::from_tensor(x);
+    let level = model.level_values(x.b, x.n, levels).map(|values| Rows {
+        values,
+        b: x.b,
+        n: x.n,
+        c: 1,
+    });
     let (long, graph1) = long_rows(model, &x);
     let input = if model.long_conditioning {
         x.cat(&long)
     } else {
         x
+    };
+    let input = match level {
+        Some(level) => input.cat(&level),
+        None => input,
     };
     let short = encoder(&model.short_encoder, &input, &graph1);
     match (&model.short_edge_decoder, &model.short_fc_decoder) {

@@ -1,5 +1,7 @@
-//! Low-rank factoring of a trained Linear, to start a cheaper layer
-//! ([`crate::CheapConv`]) from the full one it replaces.
+//! Changes to a trained network that start a new one where it stands:
+//! low-rank factoring of a trained Linear, to start a cheaper layer
+//! ([`crate::CheapConv`]) from the full one it replaces; a noise-level
+//! input with zero weights.
 
 use burn::module::Param;
 use burn::nn::Linear;
@@ -150,6 +152,39 @@ impl HybridPf {
     }
 }
 
+impl HybridPf {
+    /// This model reading each patch's noise level as one more E_S input
+    /// channel ([`crate::HybridPfConfig::noise_input`]), the channel's
+    /// weights zero: the same scores at every level, so that a run forked
+    /// with `hybridpf-train train --fork RUN --noise-input` starts where
+    /// RUN stopped, until training gives the level weight.
+    pub fn with_noise_input(mut self, input: crate::config::NoiseInput) -> Self {
+        if self.noise_input {
+            return self;
+        }
+        let conv = &mut self.short_encoder.conv1;
+        let device = conv.edge_in.weight.val().device();
+        let c_in = conv.c_in;
+        let [_, c_out] = conv.edge_in.weight.dims();
+        let zero = vec![0.0f32; c_out];
+        // The first edge Linear reads [h_i ‖ h_j − h_i]: a zero row at the
+        // end of each half (the level is the same at every point of a
+        // patch, so its difference half stays zero on any graph).
+        let edge = floats(conv.edge_in.weight.val());
+        let (centre, neighbour) = edge.split_at(c_in * c_out);
+        let widened = [centre, &zero, neighbour, &zero].concat();
+        let bias = conv.edge_in.bias.as_ref().map(|b| b.val());
+        conv.edge_in = linear(widened, [2 * (c_in + 1), c_out], bias, &device);
+        let node = [floats(conv.node.weight.val()).as_slice(), &zero].concat();
+        let bias = conv.node.bias.as_ref().map(|b| b.val());
+        conv.node = linear(node, [c_in + 1, c_out], bias, &device);
+        conv.c_in = c_in + 1;
+        self.noise_input = true;
+        self.noise_unit = input.unit;
+        self
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -204,24 +239,29 @@ mod tests {
         );
     }
 
+    /// The largest difference between two score vectors.
+    fn worst(a: &[f32], b: &[f32]) -> f32 {
+        a.iter()
+            .zip(b)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max)
+    }
+
+    fn patches(b: usize) -> Tensor<3> {
+        Tensor::<3>::random(
+            [b, 100, 3],
+            burn::tensor::Distribution::Normal(0.0, 0.1),
+            &Device::flex(),
+        )
+    }
+
     #[test]
     fn a_full_rank_factoring_keeps_the_network() {
         let device = Device::flex();
         let model = HybridPfConfig::fast().init(&device);
-        let x = Tensor::<3>::random(
-            [1, 100, 3],
-            burn::tensor::Distribution::Normal(0.0, 0.1),
-            &device,
-        );
+        let x = patches(1);
         let before = floats(model.score(x.clone()));
-        let close = |m: &HybridPf| {
-            let after = floats(m.score(x.clone()));
-            before
-                .iter()
-                .zip(&after)
-                .map(|(a, b)| (a - b).abs())
-                .fold(0.0f32, f32::max)
-        };
+        let close = |m: &HybridPf| worst(&before, &floats(m.score(x.clone())));
         // Factored at full rank (the fast preset is 128 wide on k = 16)...
         let full_rank = Some(CheapConv::new(Some(128), 16));
         let cheap = model.with_cheap_layers(full_rank, full_rank, Some(16));
@@ -232,5 +272,57 @@ mod tests {
         let full = cheap.with_cheap_layers(unfactored, unfactored, None);
         assert!(full.long_encoder.conv3.edge_down.is_none());
         assert!(close(&full) < 1e-4, "{}", close(&full));
+    }
+
+    /// The widened network is the one its config builds, gives the same
+    /// scores at any level on the fused CPU kernels and on tensor ops, and
+    /// reads the level once the channel has weight.
+    #[test]
+    fn a_noise_input_starts_with_the_same_scores() {
+        let device = Device::flex();
+        let model = HybridPfConfig::fast().init(&device);
+        let x = patches(2);
+        let before = floats(model.score(x.clone()));
+        let widened = model.with_noise_input(crate::config::NoiseInput::PERCENT);
+        let built = HybridPfConfig::fast()
+            .with_noise_input(Some(crate::config::NoiseInput::PERCENT))
+            .init(&device);
+        assert_eq!(widened.num_params(), built.num_params());
+        assert_eq!(
+            widened.short_encoder.conv1.edge_in.weight.dims(),
+            built.short_encoder.conv1.edge_in.weight.dims()
+        );
+        for levels in [[0.0, 0.0], [0.005, 0.03]] {
+            let fused = floats(widened.score_at(x.clone(), Some(&levels)));
+            let tensors =
+                crate::cpu::without_fused(|| floats(widened.score_at(x.clone(), Some(&levels))));
+            assert!(worst(&before, &fused) < 1e-5, "{}", worst(&before, &fused));
+            assert!(
+                worst(&before, &tensors) < 1e-4,
+                "{}",
+                worst(&before, &tensors)
+            );
+        }
+        let mut trained = widened;
+        let conv = &mut trained.short_encoder.conv1;
+        let [rows, cols] = conv.node.weight.dims();
+        let mut node = floats(conv.node.weight.val());
+        node[(rows - 1) * cols..].fill(0.5);
+        conv.node = linear(
+            node,
+            [rows, cols],
+            conv.node.bias.as_ref().map(|b| b.val()),
+            &device,
+        );
+        let quiet = floats(trained.score_at(x.clone(), Some(&[0.0, 0.0])));
+        let noisy = floats(trained.score_at(x.clone(), Some(&[0.03, 0.03])));
+        assert!(worst(&quiet, &noisy) > 1e-4, "the level changes the score");
+        let tensors =
+            crate::cpu::without_fused(|| floats(trained.score_at(x.clone(), Some(&[0.03, 0.03]))));
+        assert!(
+            worst(&noisy, &tensors) < 1e-4,
+            "{}",
+            worst(&noisy, &tensors)
+        );
     }
 }

@@ -48,6 +48,7 @@ pub static PAPER_SCHEDULE: LazyLock<ScheduleTable> = LazyLock::new(|| ScheduleTa
     noise_scale: None,
     low_noise: None,
     quiet_gain: None,
+    level_after_step: default_level_after_step(),
     alpha: vec![
         AlphaRow {
             points: 10_000,
@@ -128,6 +129,14 @@ impl QuietGain {
 /// The displacement bound of tables that name none, in estimated σ.
 pub const DEFAULT_BOUND_SIGMAS: f64 = 3.0;
 
+fn default_level_after_step() -> f64 {
+    0.5
+}
+
+fn is_default_level_after_step(share: &f64) -> bool {
+    *share == default_level_after_step()
+}
+
 fn default_bound_sigmas() -> Option<f64> {
     Some(DEFAULT_BOUND_SIGMAS)
 }
@@ -164,6 +173,14 @@ pub struct ScheduleTable {
     /// patch moves as the network steps it).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub quiet_gain: Option<QuietGain>,
+    /// For a network that reads each patch's noise level: the share of the
+    /// level it is told is left after each score step (the first step is
+    /// told the patch's estimated level). Unused by other networks.
+    #[serde(
+        default = "default_level_after_step",
+        skip_serializing_if = "is_default_level_after_step"
+    )]
+    pub level_after_step: f64,
     /// One row per tuned cloud size, `points` ascending. α is interpolated
     /// in log N between neighbouring rows (as the paper scales its 3 % step
     /// between 10K and 50K) and held beyond the first and last.
@@ -269,6 +286,9 @@ impl ScheduleTable {
                 ));
             }
         }
+        if !(self.level_after_step.is_finite() && (0.0..=1.0).contains(&self.level_after_step)) {
+            return Err("level_after_step is a share of the level, 0 to 1".into());
+        }
         if self.alpha.is_empty() {
             return Err("no α rows".into());
         }
@@ -327,6 +347,13 @@ pub struct PatchStep {
     /// The share of its move each point keeps after the last step
     /// ([`QuietGain`]); 1: all of it.
     pub gain: f32,
+    /// The patch's estimated noise level (unit-sphere units, RMS per
+    /// coordinate, in its own frame), which a network that reads the level
+    /// is told at the first score step; `None`: not estimated (a fixed α).
+    pub level: Option<f32>,
+    /// The share of the level such a network is told is left after each
+    /// score step ([`ScheduleTable::level_after_step`]).
+    pub level_after_step: f32,
 }
 
 impl PatchStep {
@@ -338,6 +365,8 @@ impl PatchStep {
             scale: 1.0,
             velocity_steps: 0,
             gain: 1.0,
+            level: None,
+            level_after_step: default_level_after_step() as f32,
         }
     }
 }
@@ -418,9 +447,26 @@ pub fn denoise_patches(
     if most > 0 {
         x = limit(x);
     }
+    // A network that reads the level is told each patch's, in the frame it
+    // sees (magnified with the patch), and less of it after each step.
+    let mut levels: Option<Vec<f32>> = model.noise_input.then(|| {
+        steps
+            .iter()
+            .map(|s| {
+                s.level
+                    .expect("a level per patch for a network that reads it (ModelDenoiser checks)")
+                    * s.scale
+            })
+            .collect()
+    });
     for _ in 0..iterations {
-        let score = model.score(x.clone());
+        let score = model.score_at(x.clone(), levels.as_deref());
         x = limit(x + score * alpha.clone());
+        if let Some(levels) = levels.as_mut() {
+            for (level, s) in levels.iter_mut().zip(steps) {
+                *level *= s.level_after_step;
+            }
+        }
     }
     if steps.iter().any(|s| s.gain != 1.0) {
         let gain = column(steps.iter().map(|s| s.gain).collect());
@@ -496,6 +542,7 @@ mod tests {
             noise_scale: None,
             low_noise: None,
             quiet_gain: None,
+            level_after_step: 0.5,
             alpha: vec![
                 row(10_000, &[(0.01, 0.6), (0.02, 0.8), (0.03, 1.6)]),
                 row(50_000, &[(0.01, 0.6), (0.03, 2.0)]),
@@ -532,6 +579,7 @@ mod tests {
                 noise_scale: None,
                 low_noise: None,
                 quiet_gain: None,
+                level_after_step: 0.5,
                 alpha: vec![good.clone()],
             },
             ScheduleTable {
@@ -540,6 +588,7 @@ mod tests {
                 noise_scale: None,
                 low_noise: None,
                 quiet_gain: None,
+                level_after_step: 0.5,
                 alpha: vec![],
             },
             ScheduleTable {
@@ -548,6 +597,7 @@ mod tests {
                 noise_scale: None,
                 low_noise: None,
                 quiet_gain: None,
+                level_after_step: 0.5,
                 alpha: vec![good.clone()],
             },
             ScheduleTable {
@@ -556,6 +606,7 @@ mod tests {
                 noise_scale: None,
                 low_noise: None,
                 quiet_gain: None,
+                level_after_step: 0.5,
                 alpha: vec![row(0, &[(0.01, 1.0)]), good.clone()],
             },
             ScheduleTable {
@@ -564,6 +615,7 @@ mod tests {
                 noise_scale: None,
                 low_noise: None,
                 quiet_gain: None,
+                level_after_step: 0.5,
                 alpha: vec![row(10_000, &[])],
             },
             ScheduleTable {
@@ -572,6 +624,7 @@ mod tests {
                 noise_scale: None,
                 low_noise: None,
                 quiet_gain: None,
+                level_after_step: 0.5,
                 alpha: vec![good.clone(), good.clone()],
             },
             ScheduleTable {
@@ -580,6 +633,7 @@ mod tests {
                 noise_scale: None,
                 low_noise: None,
                 quiet_gain: None,
+                level_after_step: 0.5,
                 alpha: vec![row(10_000, &[(0.02, 1.0), (0.01, 1.0)])],
             },
             ScheduleTable {
@@ -588,6 +642,7 @@ mod tests {
                 noise_scale: None,
                 low_noise: None,
                 quiet_gain: None,
+                level_after_step: 0.5,
                 alpha: vec![row(10_000, &[(0.01, -1.0)])],
             },
             ScheduleTable {
@@ -596,6 +651,7 @@ mod tests {
                 noise_scale: None,
                 low_noise: None,
                 quiet_gain: None,
+                level_after_step: 0.5,
                 alpha: vec![row(10_000, &[(f64::NAN, 1.0)])],
             },
             ScheduleTable {
@@ -608,6 +664,7 @@ mod tests {
                 }),
                 low_noise: None,
                 quiet_gain: None,
+                level_after_step: 0.5,
                 alpha: vec![good.clone()],
             },
             ScheduleTable {
@@ -616,6 +673,16 @@ mod tests {
                 noise_scale: None,
                 low_noise: None,
                 quiet_gain: None,
+                level_after_step: 0.5,
+                alpha: vec![good.clone()],
+            },
+            ScheduleTable {
+                iterations: 2,
+                bound_sigmas: None,
+                noise_scale: None,
+                low_noise: None,
+                quiet_gain: None,
+                level_after_step: 1.5,
                 alpha: vec![good.clone()],
             },
         ] {
@@ -674,6 +741,7 @@ mod tests {
                 iterations: 1,
             }),
             quiet_gain: None,
+            level_after_step: 0.5,
             alpha: vec![row(10_000, &[(0.01, 0.8), (0.02, 0.9)])],
         };
         assert_eq!(table.check(), Ok(()));

@@ -20,7 +20,7 @@ pub mod noise_head;
 pub mod simd;
 pub mod weights;
 
-pub use config::{CheapConv, HybridPfConfig, ParameterCounts, ShortDecoder};
+pub use config::{CheapConv, HybridPfConfig, NoiseInput, ParameterCounts, ShortDecoder};
 pub use inference::{
     AlphaRow, LowNoiseSteps, MAX_ITERATIONS, NoiseScale, PatchStep, QuietGain, ScheduleTable,
     StepSchedule, VELOCITY_STEP, denoise, denoise_patches, schedule_for,

@@ -23,16 +23,16 @@ pub struct HybridPf {
     /// D_S for the v1 ablation.
     pub short_fc_decoder: Option<FcDecoder>,
     pub long_conditioning: bool,
+    /// E_S reads each patch's noise level ([`HybridPfConfig::noise_input`]).
+    pub noise_input: bool,
+    /// The level's unit on that input ([`crate::config::NoiseInput::unit`]).
+    pub noise_unit: f32,
     pub k: usize,
 }
 
 impl HybridPfConfig {
     pub fn init(&self, device: &Device) -> HybridPf {
-        let short_in = 3 + if self.long_conditioning {
-            self.long_widths[2]
-        } else {
-            0
-        };
+        let short_in = self.short_input_width();
         let (edge, fc) = match self.short_decoder {
             ShortDecoder::EdgeConv => (
                 Some(
@@ -67,6 +67,8 @@ impl HybridPfConfig {
             short_edge_decoder: edge,
             short_fc_decoder: fc,
             long_conditioning: self.long_conditioning,
+            noise_input: self.noise_input.is_some(),
+            noise_unit: self.noise_input.map_or(1.0, |n| n.unit),
             k: self.k,
         }
     }
@@ -125,15 +127,22 @@ impl HybridPf {
         }
     }
 
-    /// The score s(x, E_L(x)) and E_L's intermediates.
-    pub fn forward(&self, x: Tensor<3>) -> HybridPfOutput {
+    /// The score s(x, E_L(x)) and E_L's intermediates; `levels`: each
+    /// patch's noise level, for a network that reads it
+    /// ([`Self::noise_input`]; panics without them), unused otherwise.
+    pub fn forward(&self, x: Tensor<3>, levels: Option<&[f32]>) -> HybridPfOutput {
         let front = self.long_front(x.clone());
-        self.forward_from_long_front(x, front)
+        self.forward_from_long_front(x, front, levels)
     }
 
     /// [`Self::forward`] from E_L's first two layers' outputs on `x`
     /// (computed by [`Self::long_front`], here or ahead).
-    pub fn forward_from_long_front(&self, x: Tensor<3>, front: LongFront) -> HybridPfOutput {
+    pub fn forward_from_long_front(
+        &self,
+        x: Tensor<3>,
+        front: LongFront,
+        levels: Option<&[f32]>,
+    ) -> HybridPfOutput {
         let LongFront {
             graph1,
             h1,
@@ -141,11 +150,17 @@ impl HybridPf {
             h2,
             graph3,
         } = front;
+        let level = self.level_channel(&x, levels);
         let long = self.long_encoder.forward_third(h1, h2, graph2, graph3);
-        let input = if self.long_conditioning {
-            Tensor::cat(vec![x, long.features.clone()], 2)
+        let mut input = vec![x];
+        if self.long_conditioning {
+            input.push(long.features.clone());
+        }
+        input.extend(level);
+        let input = if input.len() == 1 {
+            input.pop().expect("one part")
         } else {
-            x
+            Tensor::cat(input, 2)
         };
         let short = self.short_encoder.forward(input, &graph1);
         let score = match (&self.short_edge_decoder, &self.short_fc_decoder) {
@@ -156,12 +171,51 @@ impl HybridPf {
         HybridPfOutput { long, score }
     }
 
-    /// The score alone.
+    /// The score alone, of a network that does not read the noise level.
     pub fn score(&self, x: Tensor<3>) -> Tensor<3> {
+        self.score_at(x, None)
+    }
+
+    /// The score at each patch's noise level `levels` (unit-sphere units,
+    /// RMS per coordinate), which a network that reads the level requires
+    /// and any other ignores.
+    pub fn score_at(&self, x: Tensor<3>, levels: Option<&[f32]>) -> Tensor<3> {
         if crate::cpu::fused_available(&x) {
-            return crate::cpu_forward::score(self, x);
+            return crate::cpu_forward::score(self, x, levels);
         }
-        self.forward(x).score
+        self.forward(x, levels).score
+    }
+
+    /// The noise-level channel of E_S's input for patches `x` [B, N, 3]:
+    /// [B, N, 1], each patch's level on every point; `None` for a network
+    /// that does not read it.
+    fn level_channel(&self, x: &Tensor<3>, levels: Option<&[f32]>) -> Option<Tensor<3>> {
+        let [b, n, _] = x.dims();
+        let values = self.level_values(b, n, levels)?;
+        Some(Tensor::from_data(
+            TensorData::new(values, [b, n, 1]),
+            &x.device(),
+        ))
+    }
+
+    /// The channel's values, patch after patch, `n` per patch.
+    pub(crate) fn level_values(
+        &self,
+        b: usize,
+        n: usize,
+        levels: Option<&[f32]>,
+    ) -> Option<Vec<f32>> {
+        if !self.noise_input {
+            return None;
+        }
+        let levels = levels.expect("this network reads each patch's noise level: pass the levels");
+        assert_eq!(levels.len(), b, "one noise level per patch");
+        Some(
+            levels
+                .iter()
+                .flat_map(|&l| std::iter::repeat_n(l / self.noise_unit, n))
+                .collect(),
+        )
     }
 }
 
@@ -220,7 +274,7 @@ mod tests {
         for name in HybridPfConfig::PRESETS {
             for config in variants(name) {
                 let model = config.init(&device);
-                let out = model.forward(x.clone());
+                let out = model.forward(x.clone(), None);
                 assert_eq!(out.score.dims(), [2, 40, 3]);
                 assert_eq!(out.long.features.dims(), [2, 40, config.long_widths[2]]);
                 assert_eq!(model.velocity(x.clone()).dims(), [2, 40, 3]);
@@ -248,10 +302,12 @@ mod tests {
         );
         let front =
             crate::cpu_forward::long_front_rows(&model, &crate::cpu::Rows::from_tensor(x.clone()));
-        let want = crate::cpu::without_fused(|| model.forward(x.clone()));
-        let got = model
-            .to_device(&autodiff)
-            .forward_from_long_front(Tensor::from_inner(x), front.to_tensors(&autodiff));
+        let want = crate::cpu::without_fused(|| model.forward(x.clone(), None));
+        let got = model.to_device(&autodiff).forward_from_long_front(
+            Tensor::from_inner(x),
+            front.to_tensors(&autodiff),
+            None,
+        );
         for (got, want) in [
             (got.score.inner(), want.score),
             (got.long.features.inner(), want.long.features),

@@ -136,6 +136,7 @@ mod tests {
             noise_scale: None,
             low_noise: None,
             quiet_gain: None,
+            level_after_step: 0.5,
             alpha: vec![AlphaRow {
                 points: 10_000,
                 by_noise: vec![(0.01, 0.6), (0.03, 1.1)],
@@ -159,6 +160,7 @@ mod tests {
             noise_scale: None,
             low_noise: None,
             quiet_gain: None,
+            level_after_step: 0.5,
             alpha: vec![AlphaRow {
                 points: 10_000,
                 by_noise: vec![(0.03, 1.1), (0.01, 0.6)],

@@ -30,9 +30,9 @@ fn wgpu_matches_the_cpu_backend() {
     let x = Tensor::<3>::random([2, 48, 3], Distribution::Normal(0.0, 0.1), &cpu);
     let data = x.clone().into_data();
 
-    let on_cpu = model.forward(x.clone());
+    let on_cpu = model.forward(x.clone(), None);
     let gpu_model = model.clone().to_device(&gpu);
-    let on_gpu = gpu_model.forward(Tensor::from_data(data.clone(), &gpu));
+    let on_gpu = gpu_model.forward(Tensor::from_data(data.clone(), &gpu), None);
 
     let features = relative(&values(on_gpu.long.features), &values(on_cpu.long.features));
     let score = relative(&values(on_gpu.score), &values(on_cpu.score));

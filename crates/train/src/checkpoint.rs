@@ -77,6 +77,21 @@ pub struct RunConfig {
     /// holds until the first.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub lr_changes: Vec<LrChange>,
+    /// The run this one was forked from (`--fork`): its weights at its
+    /// newest checkpoint, its teacher and its data stream from that step on.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fork: Option<Fork>,
+}
+
+/// Where a forked run started.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Fork {
+    /// The source run's folder.
+    pub run: String,
+    /// The source's step the fork starts at (its own first step is the next).
+    pub step: u64,
+    /// What the fork changed in the source's network.
+    pub change: String,
 }
 
 /// Where a distilled run's teacher comes from and how much its loss weighs.
@@ -305,6 +320,15 @@ impl Run {
         Ok(self.dir.join(name.trim()))
     }
 
+    /// The newest checkpoint's weights (on `device`) and state, without its
+    /// optimizer: where a fork starts.
+    pub fn newest_weights(&self, device: &Device) -> Result<(HybridPf, RunState), CheckpointError> {
+        let folder = self.latest()?;
+        let (model, _) = weights::load(&folder.join("model.bpk"), device)?;
+        let state = read_json(&folder.join("state.json"))?;
+        Ok((model, state))
+    }
+
     /// Loads the newest checkpoint onto `device` (an autodiff device to train).
     pub fn resume(
         &self,
@@ -365,6 +389,7 @@ mod tests {
             train_meshes: vec![],
             validation_meshes: vec![],
             lr_changes: vec![],
+            fork: None,
         }
     }
 

@@ -402,6 +402,10 @@ pub struct DrawnPatch {
     pub kind: NoiseKind,
     /// The patch's scale factor after selection (in [0.8, 1.2]).
     pub scale: f32,
+    /// Where x_t lies between the noisy patch (0) and the clean one (1).
+    pub t: f32,
+    /// Points of the clean cloud the patch was cut from (its resolution).
+    pub points: usize,
 }
 
 impl DrawnPatch {
@@ -417,7 +421,40 @@ impl DrawnPatch {
         };
         self.sigma * per_coordinate * self.scale
     }
+
+    /// The noise level a network that reads it is told for x_t: the RMS
+    /// noise left in it ((1 − t) of [`Self::rms_sigma`]) times a factor
+    /// log-normal with a spread of 20 %, so that it learns to take the
+    /// level as the estimate the filter gives it (the learned head's,
+    /// within about ±25 %), not as the truth. The factor is a hash of the
+    /// patch's draws: a resumed run tells the same levels, and the data
+    /// stream's generator is not drawn from.
+    pub fn told_level(&self) -> f32 {
+        let mut h = u64::from(self.sigma.to_bits())
+            ^ u64::from(self.t.to_bits()) << 32
+            ^ u64::from(self.scale.to_bits()).rotate_left(17)
+            ^ (self.shape as u64).rotate_left(47);
+        let mut uniform = || {
+            // splitmix64
+            h = h.wrapping_add(0x9e37_79b9_7f4a_7c15);
+            let mut z = h;
+            z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+            ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+        };
+        let (u1, u2) = (uniform().max(f64::MIN_POSITIVE), uniform());
+        let normal = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+        self.residual_level() * (TOLD_LEVEL_SPREAD * normal).exp() as f32
+    }
+
+    /// The RMS noise left in x_t: (1 − t) of [`Self::rms_sigma`].
+    pub fn residual_level(&self) -> f32 {
+        self.rms_sigma() * (1.0 - self.t)
+    }
 }
+
+/// The log-normal spread of [`DrawnPatch::told_level`]'s factor.
+const TOLD_LEVEL_SPREAD: f64 = 0.2;
 
 /// Draws batch number `index` of a run seeded with `seed`: the same batch
 /// every time, so a resumed run continues the same data stream.
@@ -475,9 +512,12 @@ fn draw_patch(
         sigma: 0.0,
         kind: NoiseKind::Gaussian,
         scale: 1.0,
+        t: 0.0,
+        points: 0,
     };
     let clean = &shape.clouds[rng.random_range(0..shape.clouds.len())];
     let n = clean.len();
+    drawn.points = n;
     let k = patch_size.min(n);
     let (noisy, seed) = match noise.draw_mixed(rng) {
         Some(patch) => {
@@ -521,6 +561,7 @@ fn draw_patch(
     order.sort_unstable_by(cmp);
 
     let t: f32 = rng.random_range(1e-8..1.0);
+    drawn.t = t;
     let centre = [0, 1, 2].map(|a| t * clean[seed][a] + (1.0 - t) * s[a]);
     let scale: f32 = rng.random_range(0.8..1.2);
     drawn.scale = scale;
@@ -896,5 +937,33 @@ mod tests {
         // 42 meshes: 29 to train on, 13 held aside.
         assert_eq!(train.len() + val.len(), 42);
         assert_eq!(train.len(), 29);
+    }
+
+    #[test]
+    fn a_told_level_is_the_noise_left_in_x_t_blurred_the_same_every_time() {
+        let patch = |sigma: f32, t: f32| DrawnPatch {
+            shape: 3,
+            sigma,
+            kind: NoiseKind::Gaussian,
+            scale: 1.1,
+            t,
+            points: 10_000,
+        };
+        assert_eq!(patch(0.0, 0.3).told_level(), 0.0);
+        let p = patch(0.02, 0.25);
+        assert!((p.residual_level() - 0.02 * 1.1 * 0.75).abs() < 1e-7);
+        assert_eq!(p.told_level(), p.told_level());
+        // The factor: log-normal, centred, of the stated spread.
+        let logs: Vec<f64> = (0..4000)
+            .map(|i| {
+                let p = patch(0.02, i as f32 / 4000.0 * 0.9);
+                (p.told_level() as f64 / p.residual_level() as f64).ln()
+            })
+            .collect();
+        let mean = logs.iter().sum::<f64>() / logs.len() as f64;
+        let spread =
+            (logs.iter().map(|l| (l - mean).powi(2)).sum::<f64>() / logs.len() as f64).sqrt();
+        assert!(mean.abs() < 0.02, "{mean}");
+        assert!((spread - TOLD_LEVEL_SPREAD).abs() < 0.02, "{spread}");
     }
 }

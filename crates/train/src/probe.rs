@@ -18,6 +18,7 @@ use crate::checkpoint::Run;
 use crate::data::{self, Batch, DrawnPatch};
 use crate::step::Assignment;
 use crate::{Backend, DataArgs, emd};
+use hybridpf_pointcloud::noise::NoiseKind;
 
 #[derive(Args)]
 pub struct ProbeArgs {
@@ -33,6 +34,18 @@ pub struct ProbeArgs {
     /// The probe's data seed (any but the run's).
     #[arg(long, default_value_t = 0x9b0b_e5ee)]
     pub seed: u64,
+    /// Step from the noisy patch x0 (the filter's first step, t = 0)
+    /// instead of the run's x_t.
+    #[arg(long)]
+    pub from_noisy: bool,
+    /// Report only patches cut from clouds of this many points (10000,
+    /// 30000, 50000: the training resolutions); all by default.
+    #[arg(long)]
+    pub points: Option<usize>,
+    /// Report only patches of this noise kind (gaussian, uniform, laplace);
+    /// clean patches are reported with every kind.
+    #[arg(long)]
+    pub kind: Option<NoiseKind>,
     #[arg(long, value_enum, default_value_t = Backend::Cpu)]
     pub backend: Backend,
     #[command(flatten)]
@@ -57,6 +70,11 @@ struct Outcome {
     input: f64,
     /// Mean matched distance of x_t + score to x1.
     output: f64,
+    /// Mean distance of x_t's points, and of x_t + score's, to the nearest
+    /// point of x1: how far from the surface they lie, whatever their
+    /// spread along it (Chamfer's first half, as P2M reads the filter).
+    input_nearest: f64,
+    output_nearest: f64,
 }
 
 pub fn probe(args: ProbeArgs) -> Result<(), String> {
@@ -81,38 +99,71 @@ pub fn probe(args: ProbeArgs) -> Result<(), String> {
             )
         })
         .collect();
+    let start = |b: &Batch| -> (Vec<f32>, Vec<f32>) {
+        match args.from_noisy {
+            true => (
+                b.noisy.clone(),
+                b.drawn.iter().map(|d| d.rms_sigma()).collect(),
+            ),
+            false => (
+                b.interpolated.clone(),
+                b.drawn.iter().map(|d| d.residual_level()).collect(),
+            ),
+        }
+    };
     let inputs: Vec<Vec<f64>> = batches
         .iter()
-        .map(|b| matched_distances(&b.interpolated, &b.clean, b.patch_size))
+        .map(|b| matched_distances(&start(b).0, &b.clean, b.patch_size))
+        .collect();
+    let inputs_nearest: Vec<Vec<f64>> = batches
+        .iter()
+        .map(|b| nearest_distances(&start(b).0, &b.clean, b.patch_size))
         .collect();
     println!(
-        "{} patches of {} drawn as {} (seed {:#x}); mean matched distance ×10⁴ of x_t + score to x1, over x_t's (\"ratio\"), and the share of patches moved farther from x1 than x_t",
+        "{} patches of {} drawn as {} (seed {:#x}){}; mean matched distance ×10⁴ of x_t + score to x1, over x_t's (\"ratio\"), and the share of patches moved farther from x1 than x_t{}",
         batches.iter().map(|b| b.patches).sum::<usize>(),
         args.run.display(),
         config.noise.describe(),
-        args.seed
+        args.seed,
+        args.points.map_or(String::new(), |p| format!(
+            ", those of {p}-point clouds reported"
+        )),
+        if args.from_noisy {
+            " (x_t here is the noisy patch x0: the filter's first step)"
+        } else {
+            ""
+        }
     );
     for path in &args.model {
         let (model, _) =
             weights::load(path, &device).map_err(|e| format!("{}: {e}", path.display()))?;
         let mut outcomes = Vec::new();
-        for (batch, input) in batches.iter().zip(&inputs) {
+        for ((batch, input), input_nearest) in batches.iter().zip(&inputs).zip(&inputs_nearest) {
             let (b, n) = (batch.patches, batch.patch_size);
-            let x_t = Tensor::<3>::from_data(
-                TensorData::new(batch.interpolated.clone(), [b, n, 3]),
-                &device,
-            );
-            let predicted: Vec<f32> = (x_t.clone() + model.forward(x_t).score)
+            // A network that reads the level is told the noise left in its input.
+            let (x, levels) = start(batch);
+            let x_t = Tensor::<3>::from_data(TensorData::new(x, [b, n, 3]), &device);
+            let predicted: Vec<f32> = (x_t.clone() + model.forward(x_t, Some(&levels)).score)
                 .into_data()
                 .try_to_vec::<f32>()
                 .map_err(|e| format!("{e:?}"))?;
             let output = matched_distances(&predicted, &batch.clean, n);
+            let output_nearest = nearest_distances(&predicted, &batch.clean, n);
             for (p, drawn) in batch.drawn.iter().enumerate() {
+                if args.points.is_some_and(|points| drawn.points != points)
+                    || args
+                        .kind
+                        .is_some_and(|kind| drawn.sigma > 0.0 && drawn.kind != kind)
+                {
+                    continue;
+                }
                 outcomes.push(Outcome {
                     drawn: drawn.clone(),
                     procedural: shapes[drawn.shape].procedural,
                     input: input[p],
                     output: output[p],
+                    input_nearest: input_nearest[p],
+                    output_nearest: output_nearest[p],
                 });
             }
         }
@@ -135,11 +186,30 @@ fn matched_distances(a: &[f32], b: &[f32], n: usize) -> Vec<f64> {
         .collect()
 }
 
+/// Per patch, the mean distance of `a`'s points to their nearest in `b`.
+fn nearest_distances(a: &[f32], b: &[f32], n: usize) -> Vec<f64> {
+    a.par_chunks(n * 3)
+        .zip(b.par_chunks(n * 3))
+        .map(|(a, b)| {
+            let total: f64 = a
+                .chunks_exact(3)
+                .map(|p| {
+                    b.chunks_exact(3)
+                        .map(|q| (0..3).map(|c| (p[c] - q[c]).powi(2)).sum::<f32>())
+                        .fold(f32::INFINITY, f32::min)
+                        .sqrt() as f64
+                })
+                .sum();
+            total / n as f64
+        })
+        .collect()
+}
+
 fn print_table(outcomes: &[Outcome]) {
     println!(
-        "| σ at the seed | shapes | patches | x_t | x_t + score | ratio | worst ratio | moved farther |"
+        "| σ at the seed | shapes | patches | x_t | x_t + score | ratio | worst ratio | moved farther | to the nearest of x1: ratio |"
     );
-    println!("|---|---|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|---|---|");
     let mut lower = -1.0f32;
     for (upper, label) in LEVELS {
         for (kind, procedural) in [
@@ -159,6 +229,7 @@ fn print_table(outcomes: &[Outcome]) {
                 cell.iter().map(|o| f(o)).sum::<f64>() / cell.len() as f64
             };
             let (input, output) = (mean(&|o| o.input), mean(&|o| o.output));
+            let nearest = mean(&|o| o.output_nearest) / mean(&|o| o.input_nearest);
             // Clean patches have x_t = x1 (to rounding): any move is harm,
             // and a ratio says nothing.
             let clean = upper == 0.0;
@@ -173,8 +244,13 @@ fn print_table(outcomes: &[Outcome]) {
             } else {
                 "–".into()
             };
+            let nearest = if !clean {
+                format!("{nearest:.3}")
+            } else {
+                "–".into()
+            };
             println!(
-                "| {label} | {kind} | {} | {:.2} | {:.2} | {ratio} | {} | {} of {} |",
+                "| {label} | {kind} | {} | {:.2} | {:.2} | {ratio} | {} | {} of {} | {nearest} |",
                 cell.len(),
                 input * 1e4,
                 output * 1e4,

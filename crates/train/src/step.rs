@@ -204,9 +204,15 @@ pub fn train_step(
     let mut stats = StepStats::default();
 
     let started = Instant::now();
+    let levels: Option<Vec<f32>> = model
+        .noise_input
+        .then(|| batch.drawn.iter().map(|d| d.told_level()).collect());
+    let levels = levels.as_deref();
     let out = match ahead {
-        Some(ahead) => model.forward_from_long_front(x_t.clone(), ahead.front.to_tensors(device)),
-        None => model.forward(x_t.clone()),
+        Some(ahead) => {
+            model.forward_from_long_front(x_t.clone(), ahead.front.to_tensors(device), levels)
+        }
+        None => model.forward(x_t.clone(), levels),
     };
     let predicted = x_t.clone() + out.score.clone();
     stats.forward = started.elapsed();

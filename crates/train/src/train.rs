@@ -9,14 +9,14 @@ use std::sync::mpsc::sync_channel;
 use std::time::{Duration, Instant};
 
 use burn::module::Module;
-use burn::optim::AdamConfig;
+use burn::optim::{AdamConfig, ModuleOptimizer};
 use burn::prelude::*;
 use clap::Args;
 use hybridpf_model::weights::{self, ModelMeta};
-use hybridpf_model::{CheapConv, HybridPf, HybridPfConfig};
+use hybridpf_model::{CheapConv, HybridPf, HybridPfConfig, NoiseInput};
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::checkpoint::{Distill, DistillSample, Run, RunConfig, RunState};
+use crate::checkpoint::{Distill, DistillSample, Fork, Run, RunConfig, RunState};
 use crate::data::{self, Batch, TrainingShape};
 use crate::step::{
     Ahead, Assignment, LossOptions, ShortLoss, StepStats, Teacher, compute_ahead, sampled_points,
@@ -104,6 +104,19 @@ pub struct TrainArgs {
     /// from the checkpoint's step on (recorded in `run.json`).
     #[arg(long)]
     pub distill_points: Option<usize>,
+    /// Start this new run from another's newest checkpoint: its weights,
+    /// teacher, noise, shapes and data stream from that step on (a fresh
+    /// optimizer; `--lr`, else the source's rate there). The architecture
+    /// options do not apply, but `--noise-input`; `--noise-mix` or
+    /// `--noise-range` replace the source's noise.
+    #[arg(long, conflicts_with_all = ["teacher", "init_long"])]
+    pub fork: Option<PathBuf>,
+    /// With `--fork`: the new run's E_S also reads each patch's noise level,
+    /// one more input channel with zero weights at the start
+    /// ([`HybridPf::with_noise_input`]); in training it is told the noise
+    /// left in x_t ([`data::DrawnPatch::told_level`]).
+    #[arg(long, requires = "fork")]
+    pub noise_input: bool,
     /// Seed of initialisation and the data stream.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -191,6 +204,75 @@ fn freeze_for_distillation(mut model: HybridPf) -> HybridPf {
     model.long_encoder.conv2 = model.long_encoder.conv2.freeze();
     model.long_decoder = model.long_decoder.freeze();
     model
+}
+
+/// A new run `run` from `source`'s newest checkpoint ([`TrainArgs::fork`]):
+/// its config with the fork's changes, its teacher, its weights (widened by
+/// a zero-weight noise-level input with `--noise-input`), a fresh optimizer
+/// and its step, so that the data stream goes on where the source stopped.
+fn fork(
+    run: &Run,
+    source: &Path,
+    args: &TrainArgs,
+    optimizer: ModuleOptimizer,
+    device: &Device,
+) -> Result<(RunConfig, HybridPf, ModuleOptimizer, RunState), String> {
+    let from = Run::new(source);
+    let mut config = from
+        .config()
+        .map_err(|e| format!("--fork {}: {e}", source.display()))?;
+    let (model, from_state) = from
+        .newest_weights(device)
+        .map_err(|e| format!("--fork {}: {e}", source.display()))?;
+    let mut changes: Vec<String> = Vec::new();
+    let model = if args.noise_input && !model.noise_input {
+        changes.push("E_S reads each patch's noise level (a zero-weight input channel)".into());
+        config.model.noise_input = Some(NoiseInput::PERCENT);
+        model.with_noise_input(NoiseInput::PERCENT)
+    } else {
+        model
+    };
+    if args.noise_range.is_some() || args.noise_mix.is_some() {
+        config.noise = noise_levels(args)?;
+        changes.push(format!("noise: {}", config.noise.describe()));
+    }
+    let lr = args.lr.unwrap_or(config.lr_at(from_state.step));
+    config.lr = lr;
+    config.lr_changes.clear();
+    config.fork = Some(Fork {
+        run: source.display().to_string(),
+        step: from_state.step,
+        change: if changes.is_empty() {
+            "none".into()
+        } else {
+            changes.join("; ")
+        },
+    });
+    if config.distill.is_some() {
+        run.keep_teacher(&from.teacher_path())
+            .map_err(|e| e.to_string())?;
+    }
+    run.start(&config).map_err(|e| e.to_string())?;
+    let model = if config.distill.is_some() {
+        freeze_for_distillation(model.train())
+    } else if config.train_long {
+        model.train()
+    } else {
+        apply_long_mode(model.train(), LongMode::Freeze)
+    };
+    eprintln!(
+        "forked {} at step {} into {} ({}), lr {lr}",
+        source.display(),
+        from_state.step,
+        run.dir.display(),
+        config.fork.as_ref().map_or("", |f| f.change.as_str())
+    );
+    let state = RunState {
+        step: from_state.step,
+        train_seconds: 0.0,
+        best_cd: None,
+    };
+    Ok((config, model, optimizer, state))
 }
 
 /// The teacher of a distilled run, on the plain (no autodiff) device.
@@ -448,6 +530,14 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             apply_long_mode(model.train(), long)
         };
         (config.clone(), model, optimizer, state)
+    } else if let Some(source) = &args.fork {
+        if run.exists() {
+            return Err(format!(
+                "{} already holds a run; pass --resume to continue it or choose another --run",
+                args.run.display()
+            ));
+        }
+        fork(&run, source, &args, optimizer, &device)?
     } else {
         if run.exists() {
             return Err(format!(
@@ -506,6 +596,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
             train_meshes: train_meshes.iter().map(|m| m.name.clone()).collect(),
             validation_meshes: held_out.iter().map(|m| m.name.clone()).collect(),
             lr_changes: Vec::new(),
+            fork: None,
         };
         if let Some(teacher) = &args.teacher {
             run.keep_teacher(teacher).map_err(|e| e.to_string())?;
@@ -517,7 +608,7 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
         ModelMeta::new(
             config.model.clone(),
             format!(
-                "hybridpf-train run '{}': {} steps of batch {} ({:?} loss, λ = {}, {}, {}), LongModule {}{}",
+                "hybridpf-train run '{}': {} steps of batch {} ({:?} loss, λ = {}, {}, {}), LongModule {}{}{}",
                 args.run.file_name().unwrap_or_default().to_string_lossy(),
                 state.step,
                 config.batch,
@@ -546,6 +637,13 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 match &config.init_long {
                     Some(p) => format!(
                         ", warm-started from StraightPCF's published VelocityModule ({p}, MIT)"
+                    ),
+                    None => String::new(),
+                },
+                match &config.fork {
+                    Some(f) => format!(
+                        "; forked from run {} at its step {} (change: {}), its steps counted in",
+                        f.run, f.step, f.change
                     ),
                     None => String::new(),
                 }

@@ -412,7 +412,7 @@ fn a_resumed_run_in_a_fresh_checkout_takes_the_same_steps_as_an_unbroken_one() {
         );
         let values = |t: burn::prelude::Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap();
         (
-            values(model.forward(x.clone()).score),
+            values(model.forward(x.clone(), None).score),
             values(model.velocity(x)),
         )
     };
@@ -425,5 +425,160 @@ fn a_resumed_run_in_a_fresh_checkout_takes_the_same_steps_as_an_unbroken_one() {
     assert_eq!(
         config["noise"]["mixed"]["clean"].as_f64().unwrap() as f32,
         0.2
+    );
+}
+
+/// `--fork RUN --noise-input`: a new run from RUN's newest checkpoint, its
+/// teacher and data stream, with E_S reading each patch's noise level
+/// through a channel whose weights start at zero and are trained.
+#[test]
+fn a_fork_reads_the_noise_level_and_goes_on_where_its_source_stopped() {
+    let dir = tempfile::tempdir().unwrap();
+    let check = |out: std::process::Output| {
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    };
+    let teacher_dir = dir.path().join("teacher");
+    check(train(
+        &teacher_dir,
+        &["--steps", "1", "--no-final-validation"],
+    ));
+    let teacher = teacher_dir.join("run/step-0000001/model.bpk");
+    // The source: a distillation in the regime of issue 29, two steps.
+    let source_dir = dir.path().join("source");
+    let source_args = |steps: &'static str| {
+        vec![
+            "--teacher".to_string(),
+            teacher.to_str().unwrap().to_string(),
+            "--long-rank".into(),
+            "8".into(),
+            "--long-k3".into(),
+            "8".into(),
+            "--noise-mix".into(),
+            "0.1,0.001,0.035,0.25".into(),
+            "--seed".into(),
+            "5".into(),
+            "--steps".into(),
+            steps.into(),
+            "--no-final-validation".into(),
+        ]
+    };
+    let args = source_args("2");
+    check(train(
+        &source_dir,
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+    ));
+    let source_run = source_dir.join("run");
+
+    let fork_dir = dir.path().join("fork");
+    let fork = |extra: &[&str]| {
+        let mut args = vec!["--no-final-validation"];
+        args.extend_from_slice(extra);
+        train(&fork_dir, &args)
+    };
+    check(fork(&[
+        "--fork",
+        source_run.to_str().unwrap(),
+        "--noise-input",
+        "--lr",
+        "3e-4",
+        "--steps",
+        "4",
+    ]));
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(fork_dir.join("run/run.json")).unwrap())
+            .unwrap();
+    assert_eq!(config["fork"]["step"], 2);
+    assert_eq!(config["model"]["noise_input"]["unit"], 0.01);
+    assert_eq!(config["lr"], 3e-4);
+    assert_eq!(config["seed"], 5);
+    assert_eq!(
+        std::fs::read(fork_dir.join("run/teacher.bpk")).unwrap(),
+        std::fs::read(source_run.join("teacher.bpk")).unwrap()
+    );
+    // The fork's steps are the source's next ones, on the same patches:
+    // the source resumed to step 4 sees inputs as far from clean.
+    let fork_steps: Vec<(u64, f64)> = log_lines(&fork_dir)
+        .iter()
+        .filter(|l| l.get("loss").is_some())
+        .map(|l| {
+            (
+                l["step"].as_u64().unwrap(),
+                l["input_emd"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(fork_steps.iter().map(|s| s.0).collect::<Vec<_>>(), [3, 4]);
+    let mut args = source_args("4");
+    args.push("--resume".into());
+    check(train(
+        &source_dir,
+        &args.iter().map(String::as_str).collect::<Vec<_>>(),
+    ));
+    let source_steps: Vec<(u64, f64)> = log_lines(&source_dir)
+        .iter()
+        .filter(|l| l.get("loss").is_some() && l["step"].as_u64().unwrap() > 2)
+        .map(|l| {
+            (
+                l["step"].as_u64().unwrap(),
+                l["input_emd"].as_f64().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(fork_steps, source_steps);
+
+    // The record reads the level: E_S's first layer is one channel wider,
+    // and training gave the channel weight.
+    let device = burn::prelude::Device::flex();
+    let (model, meta) =
+        hybridpf_model::weights::load(&fork_dir.join("run/step-0000004/model.bpk"), &device)
+            .unwrap();
+    assert!(model.noise_input);
+    assert!(
+        meta.provenance.contains("forked from run"),
+        "{}",
+        meta.provenance
+    );
+    let conv = &model.short_encoder.conv1;
+    let [rows, cols] = conv.node.weight.dims();
+    assert_eq!(rows, 3 + 128 + 1);
+    let node: Vec<f32> = conv.node.weight.val().into_data().try_to_vec().unwrap();
+    assert!(node[(rows - 1) * cols..].iter().any(|w| *w != 0.0));
+    // It resumes like any run.
+    check(fork(&["--resume", "--steps", "5"]));
+    assert!(fork_dir.join("run/step-0000005/model.bpk").exists());
+
+    // A fork may draw other noise from the fork on, the network unchanged.
+    let noisier = dir.path().join("noisier");
+    check(train(
+        &noisier,
+        &[
+            "--fork",
+            source_run.to_str().unwrap(),
+            "--noise-mix",
+            "0.1,0.01,0.035,0.25",
+            "--steps",
+            "5",
+            "--no-final-validation",
+        ],
+    ));
+    let config: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(noisier.join("run/run.json")).unwrap())
+            .unwrap();
+    assert_eq!(config["noise"]["mixed"]["min"], 0.01);
+    assert!(
+        config["model"]
+            .get("noise_input")
+            .is_none_or(|v| v.is_null())
+    );
+    assert!(
+        config["fork"]["change"]
+            .as_str()
+            .unwrap()
+            .starts_with("noise:"),
+        "{config}"
     );
 }
