@@ -99,8 +99,11 @@ pub fn probe(args: ProbeArgs) -> Result<(), String> {
             )
         })
         .collect();
-    let start = |b: &Batch| -> (Vec<f32>, Vec<f32>) {
-        match args.from_noisy {
+    // Each patch's input and the level a network that reads it is told:
+    // the noisy patch and its whole level, or x_t and the noise left in it.
+    let starts: Vec<(Vec<f32>, Vec<f32>)> = batches
+        .iter()
+        .map(|b| match args.from_noisy {
             true => (
                 b.noisy.clone(),
                 b.drawn.iter().map(|d| d.rms_sigma()).collect(),
@@ -109,15 +112,17 @@ pub fn probe(args: ProbeArgs) -> Result<(), String> {
                 b.interpolated.clone(),
                 b.drawn.iter().map(|d| d.residual_level()).collect(),
             ),
-        }
-    };
+        })
+        .collect();
     let inputs: Vec<Vec<f64>> = batches
         .iter()
-        .map(|b| matched_distances(&start(b).0, &b.clean, b.patch_size))
+        .zip(&starts)
+        .map(|(b, (x, _))| matched_distances(x, &b.clean, b.patch_size))
         .collect();
     let inputs_nearest: Vec<Vec<f64>> = batches
         .iter()
-        .map(|b| nearest_distances(&start(b).0, &b.clean, b.patch_size))
+        .zip(&starts)
+        .map(|(b, (x, _))| nearest_distances(x, &b.clean, b.patch_size))
         .collect();
     println!(
         "{} patches of {} drawn as {} (seed {:#x}){}; mean matched distance ×10⁴ of x_t + score to x1, over x_t's (\"ratio\"), and the share of patches moved farther from x1 than x_t{}",
@@ -127,7 +132,9 @@ pub fn probe(args: ProbeArgs) -> Result<(), String> {
         args.seed,
         args.points.map_or(String::new(), |p| format!(
             ", those of {p}-point clouds reported"
-        )),
+        )) + &args
+            .kind
+            .map_or(String::new(), |k| format!(", {k:?} noise (and clean) only")),
         if args.from_noisy {
             " (x_t here is the noisy patch x0: the filter's first step)"
         } else {
@@ -138,12 +145,15 @@ pub fn probe(args: ProbeArgs) -> Result<(), String> {
         let (model, _) =
             weights::load(path, &device).map_err(|e| format!("{}: {e}", path.display()))?;
         let mut outcomes = Vec::new();
-        for ((batch, input), input_nearest) in batches.iter().zip(&inputs).zip(&inputs_nearest) {
+        for (((batch, input), input_nearest), (x, levels)) in batches
+            .iter()
+            .zip(&inputs)
+            .zip(&inputs_nearest)
+            .zip(&starts)
+        {
             let (b, n) = (batch.patches, batch.patch_size);
-            // A network that reads the level is told the noise left in its input.
-            let (x, levels) = start(batch);
-            let x_t = Tensor::<3>::from_data(TensorData::new(x, [b, n, 3]), &device);
-            let predicted: Vec<f32> = (x_t.clone() + model.forward(x_t, Some(&levels)).score)
+            let x_t = Tensor::<3>::from_data(TensorData::new(x.clone(), [b, n, 3]), &device);
+            let predicted: Vec<f32> = (x_t.clone() + model.forward(x_t, Some(levels)).score)
                 .into_data()
                 .try_to_vec::<f32>()
                 .map_err(|e| format!("{e:?}"))?;

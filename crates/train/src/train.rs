@@ -198,6 +198,18 @@ fn apply_long_mode(mut model: HybridPf, long: LongMode) -> HybridPf {
     model
 }
 
+/// A loaded model made ready to train as `config` says: a distillation's
+/// frozen layers, or the LongModule frozen where the run does not train it.
+fn trainable(model: HybridPf, config: &RunConfig) -> HybridPf {
+    if config.distill.is_some() {
+        freeze_for_distillation(model.train())
+    } else if config.train_long {
+        apply_long_mode(model.train(), LongMode::Train)
+    } else {
+        apply_long_mode(model.train(), LongMode::Freeze)
+    }
+}
+
 /// A distillation trains E_L's third layer and the ShortModule only.
 fn freeze_for_distillation(mut model: HybridPf) -> HybridPf {
     model.long_encoder.conv1 = model.long_encoder.conv1.freeze();
@@ -253,13 +265,7 @@ fn fork(
             .map_err(|e| e.to_string())?;
     }
     run.start(&config).map_err(|e| e.to_string())?;
-    let model = if config.distill.is_some() {
-        freeze_for_distillation(model.train())
-    } else if config.train_long {
-        model.train()
-    } else {
-        apply_long_mode(model.train(), LongMode::Freeze)
-    };
+    let model = trainable(model, &config);
     eprintln!(
         "forked {} at step {} into {} ({}), lr {lr}",
         source.display(),
@@ -518,33 +524,17 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
                 );
             }
         }
-        let long = if config.train_long {
-            LongMode::Train
-        } else {
-            LongMode::Freeze
-        };
         eprintln!("resuming {} at step {}", args.run.display(), state.step);
-        let model = if config.distill.is_some() {
-            freeze_for_distillation(model.train())
-        } else {
-            apply_long_mode(model.train(), long)
-        };
+        let model = trainable(model, &config);
         (config.clone(), model, optimizer, state)
+    } else if run.exists() {
+        return Err(format!(
+            "{} already holds a run; pass --resume to continue it or choose another --run",
+            args.run.display()
+        ));
     } else if let Some(source) = &args.fork {
-        if run.exists() {
-            return Err(format!(
-                "{} already holds a run; pass --resume to continue it or choose another --run",
-                args.run.display()
-            ));
-        }
         fork(&run, source, &args, optimizer, &device)?
     } else {
-        if run.exists() {
-            return Err(format!(
-                "{} already holds a run; pass --resume to continue it or choose another --run",
-                args.run.display()
-            ));
-        }
         // Fresh layers are drawn from the backend's generator: seeded, so a
         // run is a function of its arguments (and a resumed one matches it).
         device.seed(args.seed);
