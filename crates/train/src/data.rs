@@ -179,6 +179,8 @@ pub enum DataError {
     Mesh { path: PathBuf, message: String },
     #[error("cache {path}: {message}")]
     Cache { path: PathBuf, message: String },
+    #[error("filtering {shape}: {message}")]
+    Filter { shape: String, message: String },
     #[error("no training meshes left in {0} after holding the validation meshes aside")]
     NoTrainingMeshes(PathBuf),
 }
@@ -333,6 +335,22 @@ pub struct ProceduralShapes {
 /// generator changes, so that no stale cloud is read.
 const PROCEDURAL_VERSION: u32 = 1;
 
+/// A blue-noise sample of a procedural shape with `n` points, read from
+/// `cache` (under `key`, which names the shape) or made and written there.
+pub fn cached_procedural_sample(
+    cache: &Path,
+    key: &str,
+    csg: &crate::procedural::Csg,
+    n: usize,
+) -> Result<Vec<[f64; 3]>, DataError> {
+    cached(
+        cache,
+        &format!("{key}-v{PROCEDURAL_VERSION}-{n}"),
+        n,
+        || Ok(csg.sample_blue_noise(n, SAMPLE_SEED ^ n as u64)),
+    )
+}
+
 /// The procedural pool's shapes at every resolution (cached like the meshes').
 pub fn load_procedural_shapes(
     cache: &Path,
@@ -345,11 +363,10 @@ pub fn load_procedural_shapes(
             let clouds = RESOLUTIONS
                 .iter()
                 .map(|&n| {
-                    let key = format!("{name}-{:x}-v{PROCEDURAL_VERSION}-{n}", pool.seed);
-                    let points = cached(cache, &key, n, || {
-                        Ok(csg.sample_blue_noise(n, SAMPLE_SEED ^ n as u64))
-                    })?;
-                    Ok(on_unit_sphere(&points))
+                    let key = format!("{name}-{:x}", pool.seed);
+                    Ok(on_unit_sphere(&cached_procedural_sample(
+                        cache, &key, &csg, n,
+                    )?))
                 })
                 .collect::<Result<Vec<_>, DataError>>()?;
             Ok(TrainingShape {

@@ -41,7 +41,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Time the parts of a training step (data, forward, EMD, backward) per preset.
     Measure(train::MeasureArgs),
-    /// Validate a model record on the held-out meshes with the real pipeline.
+    /// Validate a model record on the held-out meshes (and held-out procedural
+    /// shapes) with the real pipeline.
     Validate(ValidateArgs),
     /// Sample and cache every training and validation cloud, and time it.
     Prepare(DataArgs),
@@ -227,6 +228,12 @@ struct ValidateArgs {
     /// Also print a row per mesh and cell, and the cells made worse than their input.
     #[arg(long)]
     per_shape: bool,
+    /// Also validate on this many held-out procedural shapes of the failure
+    /// kinds (cavities, drilled, thin walls, fins, rotor, studded, CAD mix in
+    /// turn), from random streams no training pool draws; P2M is the
+    /// distance to their exact surface. `--val-meshes 0` for these alone.
+    #[arg(long, default_value_t = 0)]
+    procedural: usize,
 }
 
 fn run_validate(args: ValidateArgs) -> Result<(), String> {
@@ -262,6 +269,20 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
     }
     if let Some(k) = args.validation.val_meshes {
         held_out.truncate(k);
+    }
+    if args.procedural > 0 && args.dump.is_some() {
+        // The classical sweep reads each cell's mesh to measure P2M.
+        return Err("--dump needs meshes: --procedural shapes have none".into());
+    }
+    let shapes: Vec<validate::ValidationShape> = held_out
+        .into_iter()
+        .map(validate::ValidationShape::Mesh)
+        .chain(validate::ValidationShape::held_out_procedural(
+            args.procedural,
+        ))
+        .collect();
+    if shapes.is_empty() {
+        return Err("no shapes to validate (--val-meshes 0 needs --procedural N)".into());
     }
     let mut plan = args.validation.plan();
     plan.alpha = args.alpha;
@@ -349,9 +370,9 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
         "validating {} ({}) on {}",
         args.model.display(),
         meta.config.preset,
-        held_out
+        shapes
             .iter()
-            .map(|m| m.name.as_str())
+            .map(|s| s.name())
             .collect::<Vec<_>>()
             .join(", ")
     );
@@ -359,7 +380,7 @@ fn run_validate(args: ValidateArgs) -> Result<(), String> {
     let results = validate::validate(
         &model,
         &device,
-        &held_out,
+        &shapes,
         &args.data.cache,
         &plan,
         &mut |r| {

@@ -162,7 +162,6 @@ impl Primitive {
     }
 
     /// Signed distance to the surface (negative inside).
-    #[cfg(test)]
     fn signed_distance(&self, p: [f64; 3]) -> f64 {
         // Outside part: the length of the positive excesses; inside: the
         // largest (least negative) one.
@@ -308,10 +307,10 @@ impl Csg {
 
     /// Signed distance to the result's surface (negative inside): exact
     /// away from where primitives meet, a bound near those edges (the
-    /// usual max/min composition). Its magnitude is the point-to-surface
-    /// distance that judges filtered clouds of these shapes, which have no
-    /// mesh (in the tests: validation has meshes).
-    #[cfg(test)]
+    /// usual max/min composition, which there reads a point nearer the
+    /// surface than it is). Its magnitude is the
+    /// point-to-surface distance that judges filtered clouds of these
+    /// shapes, which have no mesh.
     pub fn signed_distance(&self, p: [f64; 3]) -> f64 {
         let solid = self
             .solids
@@ -742,15 +741,37 @@ fn cad_mix(rng: &mut ChaCha8Rng) -> Csg {
 /// drawn from its own seed, redrawn while almost none of its surface is left
 /// (a hole that swallowed the solid). Its name says what it is.
 pub fn pool_shape(index: usize, pool_seed: u64) -> (String, Csg) {
+    let (family, csg) = draw(index, pool_seed, |attempt| ((index as u64) << 8) | attempt);
+    (format!("proc-{}-{index}", family.name()), csg)
+}
+
+/// Seed of the held-out procedural shapes ([`held_out_shape`]).
+const HELD_OUT_SEED: u64 = 0x29_7a1d;
+
+/// The held-out procedural shape number `index`, for validation: families
+/// in turn as in a pool, drawn from random streams counted down from the
+/// last, which no pool draws from (a pool's shape `i` uses streams
+/// `i·256 + attempt`, far below them for any pool size a run can hold),
+/// whatever the pool's seed.
+pub fn held_out_shape(index: usize) -> (String, Csg) {
+    let (family, csg) = draw(index, HELD_OUT_SEED, |attempt| {
+        u64::MAX - (((index as u64) << 8) | attempt)
+    });
+    (format!("held-{}-{index}", family.name()), csg)
+}
+
+/// Shape `index`'s family, drawn from `seed` on `stream(attempt)` until a
+/// draw leaves a surface.
+fn draw(index: usize, seed: u64, stream: impl Fn(u64) -> u64) -> (Family, Csg) {
     let family = FAMILIES[index % FAMILIES.len()];
     for attempt in 0u64.. {
-        let mut rng = ChaCha8Rng::seed_from_u64(pool_seed);
-        rng.set_stream(((index as u64) << 8) | attempt);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        rng.set_stream(stream(attempt));
         let csg = generate(family, &mut rng);
         let mut probe = ChaCha8Rng::seed_from_u64(attempt);
         let (kept, _) = csg.sample_uniform(200, 4_000, &mut probe);
         if kept.len() == 200 {
-            return (format!("proc-{}-{index}", family.name()), csg);
+            return (family, csg);
         }
     }
     unreachable!("some attempt leaves a surface")
@@ -908,6 +929,19 @@ mod tests {
         let bore: Vec<_> = points.iter().filter(|p| on_bore(p)).collect();
         // Its share of the area: 2π·0.2·1 of 2.2·2 + 4·2.2·1 + 2·1·1 − 2·π·0.04 (+ bore).
         assert!(bore.len() > 1000, "{}", bore.len());
+    }
+
+    #[test]
+    fn held_out_shapes_are_none_of_a_pools() {
+        // Even a pool drawn from the held-out seed: the streams differ.
+        let pool: Vec<Csg> = (0..63).map(|i| pool_shape(i, HELD_OUT_SEED).1).collect();
+        for index in 0..14 {
+            let (name, csg) = held_out_shape(index);
+            let family = FAMILIES[index % FAMILIES.len()].name();
+            assert_eq!(name, format!("held-{family}-{index}"));
+            assert!(!pool.contains(&csg), "{name} is in the pool");
+            assert_eq!(held_out_shape(index).1, csg, "{name} is redrawn the same");
+        }
     }
 
     #[test]

@@ -699,13 +699,18 @@ pub fn run(args: TrainArgs) -> Result<(), String> {
     let mut window: Vec<StepStats> = Vec::new();
     let mut data_wait = Duration::ZERO;
     let mut data_made = Duration::ZERO;
+    let validation_shapes: Vec<validate::ValidationShape> = held_out
+        .iter()
+        .cloned()
+        .map(validate::ValidationShape::Mesh)
+        .collect();
     let validate_now =
         |model: &HybridPf, state: &RunState| -> Result<Vec<ValidationResult>, String> {
             let plain = model.valid();
             validate::validate(
                 &plain,
                 &device.clone().inner(),
-                &held_out,
+                &validation_shapes,
                 &args.data.cache,
                 &args.validation.plan(),
                 &mut |r| {

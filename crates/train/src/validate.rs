@@ -1,5 +1,6 @@
 //! Validation with the real inference pipeline (patching, stitching, blind
-//! alpha=auto) on meshes never trained on: CD and P2M ×10⁴ of the filtered
+//! alpha=auto) on shapes never trained on — held-out meshes and held-out
+//! procedural shapes of the failure kinds: CD and P2M ×10⁴ of the filtered
 //! cloud beside the noisy input's.
 
 use std::path::Path;
@@ -16,9 +17,80 @@ use hybridpf_model::{HybridPf, PatchStep, ScheduleTable, StepSchedule};
 use hybridpf_pointcloud::metrics::{chamfer_distance, point_to_mesh};
 use hybridpf_pointcloud::noise::{NoiseKind, add_noise, add_noise_varying};
 use hybridpf_pointcloud::ply::write_ply;
-use hybridpf_pointcloud::{Encoding, PointCloud};
+use hybridpf_pointcloud::{Encoding, PointCloud, TriangleMesh, UnitSphere};
+use rayon::prelude::*;
 
-use crate::data::{DataError, MeshFile, cached_sample, load_mesh};
+use crate::data::{DataError, MeshFile, cached_procedural_sample, cached_sample, load_mesh};
+use crate::procedural::Csg;
+
+/// A shape to validate on: a mesh, or a procedural shape (which has no
+/// mesh: its surface is its signed distance).
+#[derive(Clone, Debug)]
+pub enum ValidationShape {
+    Mesh(MeshFile),
+    Procedural { name: String, csg: Csg },
+}
+
+impl ValidationShape {
+    /// The held-out procedural shapes `0..count` ([`crate::procedural::held_out_shape`]).
+    pub fn held_out_procedural(count: usize) -> Vec<ValidationShape> {
+        (0..count)
+            .map(|index| {
+                let (name, csg) = crate::procedural::held_out_shape(index);
+                ValidationShape::Procedural { name, csg }
+            })
+            .collect()
+    }
+
+    pub fn name(&self) -> &str {
+        match self {
+            ValidationShape::Mesh(file) => &file.name,
+            ValidationShape::Procedural { name, .. } => name,
+        }
+    }
+
+    /// Its clean blue-noise sample of `points` points (cached).
+    fn clean(&self, cache: &Path, points: usize) -> Result<Vec<[f64; 3]>, DataError> {
+        match self {
+            ValidationShape::Mesh(file) => cached_sample(cache, file, points),
+            ValidationShape::Procedural { name, csg } => {
+                cached_procedural_sample(cache, name, csg, points)
+            }
+        }
+    }
+
+    fn surface(&self) -> Result<Surface, DataError> {
+        Ok(match self {
+            ValidationShape::Mesh(file) => Surface::Mesh(load_mesh(file)?),
+            ValidationShape::Procedural { csg, .. } => Surface::Csg(csg.clone()),
+        })
+    }
+}
+
+/// What P2M measures against.
+enum Surface {
+    Mesh(TriangleMesh),
+    Csg(Csg),
+}
+
+impl Surface {
+    /// P2M ×10⁴: the mean squared distance to the surface in the unit
+    /// sphere of the mesh's vertices, or for a procedural shape of its
+    /// clean sample `clean`.
+    fn p2m(&self, cloud: &[[f64; 3]], clean: &[[f64; 3]]) -> f64 {
+        match self {
+            Surface::Mesh(mesh) => point_to_mesh(cloud, mesh).expect("non-empty") * 1e4,
+            Surface::Csg(csg) => {
+                let radius = UnitSphere::of(clean).expect("non-empty").radius;
+                let sum: f64 = cloud
+                    .par_iter()
+                    .map(|&p| (csg.signed_distance(p) / radius).powi(2))
+                    .sum();
+                sum / cloud.len() as f64 * 1e4
+            }
+        }
+    }
+}
 
 /// One validation cell: a mesh, a resolution and a noise.
 #[derive(Clone, Debug, serde::Serialize)]
@@ -126,7 +198,7 @@ pub fn noise_name(kind: NoiseKind) -> &'static str {
 pub fn validate(
     model: &HybridPf,
     device: &Device,
-    meshes: &[MeshFile],
+    shapes: &[ValidationShape],
     cache: &Path,
     plan: &ValidationPlan,
     report: &mut dyn FnMut(&ValidationResult),
@@ -142,10 +214,10 @@ pub fn validate(
         Box::new(RotationEnsemble::new(denoiser, plan.ensemble))
     };
     let mut results = Vec::new();
-    for file in meshes {
-        let mesh = load_mesh(file)?;
+    for shape in shapes {
+        let surface = shape.surface()?;
         for &points in &plan.points {
-            let clean = cached_sample(cache, file, points)?;
+            let clean = shape.clean(cache, points)?;
             let cells = plan
                 .levels
                 .iter()
@@ -155,13 +227,14 @@ pub fn validate(
                 let (level, noise_label, noisy) = match cell {
                     CellNoise::Uniform(level) => {
                         // A fixed seed per cell: every validation sees the same noisy clouds.
-                        let seed =
-                            (points as u64) << 20 ^ (level * 1e4) as u64 ^ file.name.len() as u64;
+                        let seed = (points as u64) << 20
+                            ^ (level * 1e4) as u64
+                            ^ shape.name().len() as u64;
                         let noisy = add_noise(&clean, plan.noise, level, seed);
                         (level, noise_name(plan.noise).to_string(), noisy)
                     }
                     CellNoise::Graded(from, to) => {
-                        let seed = (points as u64) << 20 ^ 0x6ad ^ file.name.len() as u64;
+                        let seed = (points as u64) << 20 ^ 0x6ad ^ shape.name().len() as u64;
                         let at = move |u: &[f64; 3]| {
                             from + (to - from) * (u[0].clamp(-1.0, 1.0) + 1.0) / 2.0
                         };
@@ -201,13 +274,13 @@ pub fn validate(
                     plan.batch,
                     &mut |_, _| {},
                 )
-                .map_err(|e| DataError::Mesh {
-                    path: file.path.clone(),
+                .map_err(|e| DataError::Filter {
+                    shape: shape.name().to_string(),
                     message: e.to_string(),
                 })?;
                 let seconds = started.elapsed().as_secs_f64();
                 let result = ValidationResult {
-                    mesh: file.name.clone(),
+                    mesh: shape.name().to_string(),
                     points,
                     noise: noise_label,
                     level,
@@ -216,13 +289,13 @@ pub fn validate(
                     alpha: planned.median_alpha(),
                     iterations: planned.iterations,
                     noisy_cd: chamfer_distance(&noisy, &clean).expect("non-empty") * 1e4,
-                    noisy_p2m: point_to_mesh(&noisy, &mesh).expect("non-empty") * 1e4,
+                    noisy_p2m: surface.p2m(&noisy, &clean),
                     cd: chamfer_distance(&filtered, &clean).expect("non-empty") * 1e4,
-                    p2m: point_to_mesh(&filtered, &mesh).expect("non-empty") * 1e4,
+                    p2m: surface.p2m(&filtered, &clean),
                     seconds,
                 };
                 if let Some(dir) = &plan.dump {
-                    dump_cell(dir, file, &result, &clean, &noisy, &filtered)?;
+                    dump_cell(dir, shape, &result, &clean, &noisy, &filtered)?;
                 }
                 report(&result);
                 results.push(result);
@@ -234,11 +307,12 @@ pub fn validate(
 
 /// Writes a cell's clean, noisy and filtered clouds (binary PLY) and its
 /// result as `NAME.clean.ply`, `NAME.noisy.ply`, `NAME.filtered.ply`,
-/// `NAME.json` (the result, with `mesh` the mesh's path and `mesh_name`
-/// its name), NAME = mesh_points_noise_level.
+/// `NAME.json` (the result, with `mesh` the mesh's path — absent for a
+/// procedural shape, which has none — and `mesh_name` its name),
+/// NAME = mesh_points_noise_level.
 fn dump_cell(
     dir: &Path,
-    file: &MeshFile,
+    shape: &ValidationShape,
     result: &ValidationResult,
     clean: &[[f64; 3]],
     noisy: &[[f64; 3]],
@@ -267,12 +341,14 @@ fn dump_cell(
     let mut meta = serde_json::to_value(result).expect("serialisable");
     meta["cell"] = serde_json::Value::String(name.clone());
     meta["mesh_name"] = serde_json::Value::String(result.mesh.clone());
-    meta["mesh"] = serde_json::Value::String(
-        std::fs::canonicalize(&file.path)
-            .unwrap_or(file.path.clone())
-            .display()
-            .to_string(),
-    );
+    if let ValidationShape::Mesh(file) = shape {
+        meta["mesh"] = serde_json::Value::String(
+            std::fs::canonicalize(&file.path)
+                .unwrap_or(file.path.clone())
+                .display()
+                .to_string(),
+        );
+    }
     std::fs::write(
         dir.join(format!("{name}.json")),
         serde_json::to_string_pretty(&meta).expect("serialisable"),
@@ -287,8 +363,9 @@ pub fn per_shape_table(results: &[ValidationResult]) -> String {
         "| mesh | points | noise | level | est. level (patches) | noisy CD | CD | CD ratio | noisy P2M | P2M | P2M ratio |\n|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in results {
+        // A clean cell has no ratio: its input's P2M is rounding (≈ 1e-30).
         let ratio = |a: f64, b: f64| {
-            if b > 0.0 {
+            if r.noisy_cd > 0.0 && b > 0.0 {
                 format!("{:.2}", a / b)
             } else {
                 "–".into()
@@ -434,22 +511,28 @@ pub fn markdown_table(summaries: &[Summary]) -> String {
 mod tests {
     use hybridpf_engine::{ModelDenoiser, PatchConfig, StepRule, filter_positions};
     use hybridpf_model::noise_head::NoiseEstimator;
-    use hybridpf_pointcloud::UnitSphere;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 
     use super::*;
-    use crate::procedural::{Csg, Family, generate};
+    use crate::procedural::{Family, generate};
 
-    /// Mean squared distance to the shape's surface, in the clean cloud's
-    /// unit sphere (one-sided P2M, ×10⁴; the shapes have no mesh).
-    fn surface_distance(shape: &Csg, cloud: &[[f64; 3]], clean: &[[f64; 3]]) -> f64 {
-        let radius = UnitSphere::of(clean).unwrap().radius;
-        let sum: f64 = cloud
-            .iter()
-            .map(|&p| (shape.signed_distance(p) / radius).powi(2))
-            .sum();
-        sum / cloud.len() as f64 * 1e4
+    #[test]
+    fn a_procedural_shape_measures_p2m_against_its_exact_surface() {
+        let (_, csg) = crate::procedural::held_out_shape(1);
+        let clean = csg.sample_blue_noise(4_000, 5);
+        let surface = Surface::Csg(csg);
+        assert!(surface.p2m(&clean, &clean) < 1e-12);
+        // Gaussian noise of σ per coordinate (of the radius) puts a point
+        // about σ off a flat surface along its normal: P2M ≈ σ²·10⁴, a
+        // little less where the surface bends or two faces are near.
+        let sigma = 0.01;
+        let noisy = add_noise(&clean, NoiseKind::Gaussian, sigma, 3);
+        let p2m = surface.p2m(&noisy, &clean);
+        assert!(
+            (0.8..1.05).contains(&(p2m / (sigma * sigma * 1e4))),
+            "P2M {p2m} at σ = {sigma}"
+        );
     }
 
     /// The failure the project was filed for: a solid with internal
@@ -479,10 +562,11 @@ mod tests {
             rng.set_stream(stream);
             let shape = generate(Family::Cavities, &mut rng);
             let clean = shape.sample_blue_noise(10_000, 1);
+            let surface = Surface::Csg(shape);
             let score = |cloud: &[[f64; 3]]| {
                 (
                     chamfer_distance(cloud, &clean).unwrap() * 1e4,
-                    surface_distance(&shape, cloud, &clean),
+                    surface.p2m(cloud, &clean),
                 )
             };
             let mut filter = |cloud: &[[f64; 3]]| {
